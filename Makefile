@@ -1,0 +1,33 @@
+# Two set-up commands: `make run` and `make test`. Both install into .venv when needed.
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export MUJOCO_GL ?= osmesa
+export PYOPENGL_PLATFORM ?= osmesa
+
+.PHONY: install run test test-slow gl bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(VPY) || $(PY) -m venv $(VENV)
+	$(VPY) -m pip install -q -U pip
+	$(VPY) -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+# OSMesa for mujoco.Renderer, the reference the renderer tests compare against.
+gl:
+	@bash scripts/ensure_gl.sh
+
+run: install
+	$(VENV)/bin/mjx-infopower train --preset cpu-demo --logdir runs/demo-$$(date +%Y%m%d-%H%M%S)
+
+test: install gl
+	$(VPY) -m pytest -q -x --durations=15 tests
+
+test-slow: install gl
+	$(VPY) -m pytest -q -m slow tests
+
+clean:
+	rm -rf $(VENV) build *.egg-info
