@@ -1,0 +1,176 @@
+"""Training configuration: one typed dataclass, named presets, and resolution of derived sizes.
+
+The CLI (`train/cli.py`) is generated from `TrainConfig`'s fields and their `help` metadata, so
+defaults live here only. Defaults reproduce the paper's protocol (Algorithm 1 and appendix,
+"Implementation details"): 7 random prefill episodes, then 100 updates on batches of 50 sequences
+of length 50, then one 1000-env-step episode (action repeat 2) with the current policy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+# Hyperparameters that may take one value per seed (vmapped alongside seeds): a dotted name goes
+# to the agent's TrainState (see program.apply_hparams); "level" goes to the env's distractor state.
+PER_SEED_KEYS = ("empowerment_weight", "c0", "level")
+
+
+def _f(default, help_text, **kw):
+  """A dataclass field carrying its CLI help text (the CLI is generated from these)."""
+  if isinstance(default, (dict, list)):
+    return dataclasses.field(default_factory=lambda: type(default)(default), metadata={"help": help_text, **kw})
+  return dataclasses.field(default=default, metadata={"help": help_text, **kw})
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+  """Everything that defines a training run (shape-fixing fields are static; see STYLE.md)."""
+
+  # What to train.
+  task: str = _f("walker-walk", "DMC task, e.g. walker-walk, cheetah-run, cartpole-balance_sparse")
+  variant: str = _f("infopower-nwj", "agent variant (agents.VARIANTS), e.g. infopower-nwj, dreamer")
+  distractor: str = _f("natural", "background distractor: natural | procedural | agent | shifted-agent | none")
+  level: int = _f(3, "distractor level 1, 2, 3 (window 32, 40, 64 px); per-seed values via --per-seed level=...")
+  grayscale: bool = _f(False, "grayscale distractor videos (paper Table 2)")
+  video_dir: str = _f("", "directory of distractor videos ('' = the distractors package default)")
+  image_size: int = _f(64, "observation height = width in pixels")
+  action_repeat: int = _f(2, "physics-control steps per agent step")
+  agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
+
+  # Seeds and per-seed hyperparameters.
+  seeds: int = _f(1, "number of seeds, vmapped in one program (and sharded over devices)")
+  seed: int = _f(0, "base seed; seed i of the run uses seed + i")
+  per_seed: dict = _f({}, "per-seed traced values KEY=v1,v2,... for KEY in empowerment_weight, c0, level")
+
+  # Algorithm 1 (paper's defaults).
+  env_steps: int = _f(1_000_000, "total env (physics-control) steps per seed, prefill included")
+  prefill_episodes: int = _f(7, "random-action episodes collected before training (paper: 7)")
+  updates_per_iter: int = _f(100, "gradient updates per iteration (paper: 100)")
+  batch_size: int = _f(50, "sequences per update batch (paper: 50)")
+  seq_len: int = _f(50, "sequence length of a batch (paper: 50)")
+  envs_per_seed: int = _f(1, "K envs collected in parallel per seed per iteration (paper: 1)")
+  episode_steps: int = _f(0, "agent steps per collected episode (0 = env.episode_length, 500 at repeat 2)")
+  replay_capacity: int = _f(0, "replay frames per seed (0 = every frame of the run, the paper's setting)")
+
+  # Evaluation.
+  eval_every: int = _f(10_000, "evaluate every N env steps (deterministic policy, test-split videos)")
+  eval_episodes: int = _f(1, "evaluation episodes per seed (run in parallel), mean return reported")
+  sim_points: int = _f(64, "n: latents / simulator states subsampled from an eval episode for `sim`")
+  sim_c: float = _f(0.0, "c of the Brownian-ridge edge kernel (0 = max edge weight of the ground-truth graph after rescaling; see evaluate.py)")
+  video: bool = _f(True, "write an mp4 of the agent's view of an eval episode (seed 0)")
+
+  # Host side.
+  checkpoint_every: int = _f(10, "checkpoint every N iterations (and on exit)")
+  memory_limit_gb: float = _f(0.0, "device memory per device in GiB for the pre-run estimate (0 = from memory_stats)")
+  distributed: bool = _f(False, "call jax.distributed.initialize (multi-host; seeds shard over all hosts' devices)")
+  coordinator_address: str = _f("", "jax.distributed coordinator host:port ('' = auto-detect, e.g. SLURM)")
+  num_processes: int = _f(0, "jax.distributed process count (0 = auto-detect)")
+  process_id: int = _f(-1, "jax.distributed process id (-1 = auto-detect)")
+
+  # ---------------------------------------------------------------- derived quantities
+  def check(self) -> "TrainConfig":
+    """Raises ValueError naming the first bad field; returns self."""
+    positive = ("image_size", "action_repeat", "seeds", "env_steps", "updates_per_iter", "batch_size",
+                "seq_len", "envs_per_seed", "eval_every", "eval_episodes", "sim_points", "checkpoint_every")
+    for name in positive:
+      if getattr(self, name) <= 0:
+        raise ValueError(f"config.{name} must be > 0, got {getattr(self, name)}")
+    for name in ("prefill_episodes", "episode_steps", "replay_capacity"):
+      if getattr(self, name) < 0:
+        raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)}")
+    if self.prefill_episodes == 0:
+      raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
+    if self.level not in (1, 2, 3):
+      raise ValueError(f"config.level must be 1, 2 or 3, got {self.level}")
+    for key, values in self.per_seed.items():
+      if key not in PER_SEED_KEYS:
+        raise ValueError(f"config.per_seed key {key!r} is not one of {PER_SEED_KEYS}")
+      if len(values) != self.seeds:
+        raise ValueError(f"config.per_seed[{key!r}] has {len(values)} values for {self.seeds} seeds")
+      if key == "level" and any(v not in (1, 2, 3) for v in values):
+        raise ValueError(f"config.per_seed['level'] values must be 1, 2 or 3, got {values}")
+    return self
+
+  def episode_len(self, env_episode_length: int) -> int:
+    """Agent steps per collected episode."""
+    return self.episode_steps or env_episode_length
+
+  def frames_per_iteration(self, env_episode_length: int) -> int:
+    """Replay frames written per seed per iteration (K episodes of L steps plus their first frames)."""
+    return self.envs_per_seed * (self.episode_len(env_episode_length) + 1)
+
+  def env_steps_per_iteration(self, env_episode_length: int) -> int:
+    return self.envs_per_seed * self.episode_len(env_episode_length) * self.action_repeat
+
+  def prefill_rounds(self) -> int:
+    """Rounds of K parallel random episodes that make up at least `prefill_episodes` episodes."""
+    return math.ceil(self.prefill_episodes / self.envs_per_seed)
+
+  def prefill_env_steps(self, env_episode_length: int) -> int:
+    return self.prefill_rounds() * self.env_steps_per_iteration(env_episode_length)
+
+  def num_iterations(self, env_episode_length: int) -> int:
+    """Training iterations (updates + one collection round) after the prefill; at least 1."""
+    left = self.env_steps - self.prefill_env_steps(env_episode_length)
+    return max(1, math.ceil(left / self.env_steps_per_iteration(env_episode_length)))
+
+  def capacity(self, env_episode_length: int) -> int:
+    """Replay capacity in frames per seed: `replay_capacity`, or every frame the run will write."""
+    if self.replay_capacity:
+      return self.replay_capacity
+    rounds = self.prefill_rounds() + self.num_iterations(env_episode_length)
+    return rounds * self.frames_per_iteration(env_episode_length)
+
+  def eval_period(self, env_episode_length: int) -> int:
+    """Iterations between evaluations (eval_every env steps, rounded to whole iterations, >= 1)."""
+    return max(1, round(self.eval_every / self.env_steps_per_iteration(env_episode_length)))
+
+  def to_json(self) -> str:
+    return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+  @classmethod
+  def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+      raise ValueError(f"unknown config fields {unknown}")
+    return cls(**d)
+
+
+# Fields that may differ between a checkpointed run and its --resume (they don't change shapes or
+# the computation already done). Everything else must match exactly.
+RESUMABLE_FIELDS = ("env_steps", "checkpoint_every", "video", "memory_limit_gb", "distributed",
+                    "coordinator_address", "num_processes", "process_id")
+
+# Tiny agent networks for the debug preset (keys of agents.AgentConfig; unknown keys are an error
+# there, so keep this in step with agents/).
+_TINY_AGENT: dict = {}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # The paper's settings (also the dataclass defaults), spelled out.
+    "paper": dict(env_steps=1_000_000, prefill_episodes=7, updates_per_iter=100, batch_size=50,
+                  seq_len=50, envs_per_seed=1, action_repeat=2, image_size=64, eval_every=10_000),
+    # Tiny: >= 3 iterations in about a minute on 2 CPU cores (tests and smoke runs).
+    "debug": dict(task="cartpole-balance", distractor="none", image_size=64, env_steps=200,
+                  episode_steps=20, prefill_episodes=2, updates_per_iter=2, batch_size=2, seq_len=8,
+                  eval_every=40, sim_points=8, checkpoint_every=1, agent=_TINY_AGENT),
+    # What `make run` runs: small but real, minutes on 2 CPU cores; prints returns, writes a curve
+    # PNG and an eval video.
+    "cpu-demo": dict(task="cartpole-balance", distractor="natural", env_steps=12_000,
+                     episode_steps=100, prefill_episodes=3, updates_per_iter=10, batch_size=8,
+                     seq_len=16, eval_every=2_000, sim_points=32, checkpoint_every=5, seeds=2),
+}
+
+
+def load(preset: str | None = None, **overrides) -> TrainConfig:
+  """Preset (or paper defaults) with `overrides` applied, checked."""
+  base: dict[str, Any] = {}
+  if preset is not None:
+    if preset not in PRESETS:
+      raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    base = dict(PRESETS[preset])
+  base.update(overrides)
+  return TrainConfig.from_dict(base).check()

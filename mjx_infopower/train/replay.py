@@ -1,0 +1,93 @@
+"""On-device replay: a ring buffer of uint8 frames per seed, sampled as fixed-length sequences.
+
+Layout follows DreamerV3's time alignment (docs/INTERFACES.md): at index t, `obs[t]` is what the
+agent sees after `action[t]` and `reward[t]`; `first[t]` marks an episode's first frame. Episodes
+are written back to back, so a sampled sequence may run from the end of one episode into the start
+of the next: the `first` flag there tells the RSSM to reset its state (paper Algorithm 1 samples
+`{(a_t, o_t, r_t)}_{t=k}^{k+L}` from the dataset; Dreamer samples across episode boundaries the
+same way). A sequence never crosses the write head: it lies wholly inside the `min(written, C)`
+most recent frames, in write order, so it never mixes the newest frames with the stale ones they
+overwrote.
+
+Memory: `C * (H*W*3 + 4*A + 4 + 1)` bytes per seed; frames stay uint8 until the agent scales them.
+Cost: insert is one scatter of N frames; sampling is one gather of B*T frames.
+"""
+
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+FIELDS = ("obs", "action", "reward", "first")
+
+
+@flax.struct.dataclass
+class ReplayState:
+  obs: jax.Array      # uint8 [C, H, W, 3]
+  action: jax.Array   # float32 [C, A]
+  reward: jax.Array   # float32 [C]
+  first: jax.Array    # bool [C]
+  written: jax.Array  # int32 []: frames written since init; next write goes to written % C
+
+  @property
+  def capacity(self) -> int:
+    return self.obs.shape[0]
+
+  def size(self) -> jax.Array:
+    """Frames currently held (traced): min(written, C)."""
+    return jnp.minimum(self.written, self.capacity)
+
+
+def init(capacity: int, obs_shape: tuple[int, ...], action_size: int) -> ReplayState:
+  """Empty buffer of `capacity` frames (static shapes)."""
+  if capacity <= 0:
+    raise ValueError(f"replay capacity must be > 0, got {capacity}")
+  return ReplayState(
+      obs=jnp.zeros((capacity, *obs_shape), jnp.uint8),
+      action=jnp.zeros((capacity, action_size), jnp.float32),
+      reward=jnp.zeros((capacity,), jnp.float32),
+      first=jnp.zeros((capacity,), bool),
+      written=jnp.zeros((), jnp.int32),
+  )
+
+
+def nbytes(capacity: int, obs_shape: tuple[int, ...], action_size: int) -> int:
+  """Device bytes of one seed's buffer, without allocating it."""
+  shapes = jax.eval_shape(lambda: init(capacity, obs_shape, action_size))
+  return sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes))
+
+
+def insert(state: ReplayState, traj: dict) -> ReplayState:
+  """Appends `traj` (dict of FIELDS, leading dim N, in time order) at the write head, wrapping."""
+  n = traj["obs"].shape[0]
+  if n > state.capacity:
+    raise ValueError(f"inserting {n} frames into a replay of capacity {state.capacity}")
+  for k in FIELDS:
+    want = (n, *getattr(state, k).shape[1:])
+    assert traj[k].shape == want, (k, traj[k].shape, want)
+  idx = (state.written + jnp.arange(n, dtype=jnp.int32)) % state.capacity
+  return state.replace(
+      obs=state.obs.at[idx].set(traj["obs"].astype(jnp.uint8)),
+      action=state.action.at[idx].set(traj["action"].astype(jnp.float32)),
+      reward=state.reward.at[idx].set(traj["reward"].astype(jnp.float32)),
+      first=state.first.at[idx].set(traj["first"].astype(bool)),
+      written=state.written + n,
+  )
+
+
+def sample(state: ReplayState, rng: jax.Array, batch_size: int, seq_len: int) -> dict:
+  """B sequences of T consecutive frames, uniform over the start positions that fit.
+
+  Returns dict obs uint8 [B,T,H,W,3], action f32 [B,T,A], reward f32 [B,T], first bool [B,T].
+  The caller guarantees `size() >= seq_len` (program.py checks it statically from the prefill).
+  """
+  if seq_len > state.capacity:
+    raise ValueError(f"seq_len {seq_len} exceeds replay capacity {state.capacity}")
+  size = state.size()
+  oldest = state.written - size                                  # write index of the oldest frame
+  offset = jax.random.randint(rng, (batch_size,), 0, jnp.maximum(size - seq_len + 1, 1))
+  idx = (oldest + offset[:, None] + jnp.arange(seq_len)[None, :]) % state.capacity   # [B, T]
+  batch = {k: getattr(state, k)[idx] for k in FIELDS}
+  assert batch["obs"].shape == (batch_size, seq_len, *state.obs.shape[1:]), batch["obs"].shape
+  return batch
