@@ -59,7 +59,8 @@ class TrainConfig:
   eval_every: int = _f(10_000, "evaluate every N env steps (deterministic policy, test-split videos)")
   eval_episodes: int = _f(1, "evaluation episodes per seed (run in parallel), mean return reported")
   sim_points: int = _f(64, "n: latents / simulator states subsampled from an eval episode for `sim`")
-  sim_c: float = _f(0.0, "c of the Brownian-ridge edge kernel (0 = max edge weight of the ground-truth graph after rescaling; see evaluate.py)")
+  sim_c: float = _f(0.0, "ridge width c of the similarity edge kernel, in shortest-edge units (0 = the larger rescaled graph diameter; see evaluate.py)")
+  sim_state: str = _f("qpos", "ground-truth vertices of the similarity metric: qpos | qpos+qvel")
   video: bool = _f(True, "write an mp4 of the agent's view of an eval episode (seed 0)")
 
   # Host side.
@@ -83,6 +84,8 @@ class TrainConfig:
         raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)}")
     if self.prefill_episodes == 0:
       raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
+    if self.sim_state not in ("qpos", "qpos+qvel"):
+      raise ValueError(f"config.sim_state must be 'qpos' or 'qpos+qvel', got {self.sim_state!r}")
     if self.level not in (1, 2, 3):
       raise ValueError(f"config.level must be 1, 2 or 3, got {self.level}")
     for key, values in self.per_seed.items():

@@ -1,0 +1,145 @@
+"""The training program: paper Algorithm 1 as three pure functions of one pytree, vmappable over seeds.
+
+`make_train(config, env, eval_env, agent) -> (init_fn, iteration_fn, eval_fn)`:
+- `init_fn(rng, hparams) -> RunState`: agent init, per-seed hyperparameters, empty replay, and the
+  prefill with `prefill_episodes` random-action episodes ("Initialize dataset D with random
+  episodes").
+- `iteration_fn(state) -> (state, metrics)`: `updates_per_iter` updates on batches sampled from the
+  replay (model learning + behaviour learning inside `agent.update`), then one episode per env with
+  the current exploring policy ("Environment interaction"), inserted into the replay.
+- `eval_fn(state) -> metrics`: deterministic policy on `eval_env` (the test split of the videos),
+  mean episodic return, the behavioural-similarity metric and the frames of episode 0.
+
+Everything per seed lives in `RunState`; `jax.jit(jax.vmap(iteration_fn))` runs all seeds as one
+program (loop.py adds sharding). Evaluation draws its randomness from `fold_in(state.rng, ...)`
+without advancing `state.rng`, so evaluating (or not) never changes the training trajectory.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_infopower.train import config as config_lib
+from mjx_infopower.train import evaluate
+from mjx_infopower.train import replay
+from mjx_infopower.train import rollout as rollout_lib
+
+_EVAL_SALT = 0x5EED  # fold_in constant for evaluation keys
+
+
+@flax.struct.dataclass
+class RunState:
+  """One seed's whole training state (vmapped: every leaf gains a leading seed axis)."""
+  agent: Any                  # the agent's TrainState (params, optimiser states, dual variable, ...)
+  replay: replay.ReplayState
+  rng: jax.Array              # uint32 [2] PRNGKey
+  iteration: jax.Array        # int32 []: iterations done
+  env_steps: jax.Array        # int32 []: env (physics-control) steps taken, prefill included
+  level: jax.Array            # int32 []: distractor level of this seed (traced, see set_level)
+
+
+def apply_hparams(agent_state, hparams: dict[str, jax.Array]):
+  """Sets per-seed traced hyperparameters (empowerment weight, c0) in the agent's TrainState.
+
+  They live either in a `hparams` dict field of the TrainState or as fields of that name.
+  """
+  for key, value in hparams.items():
+    hp = getattr(agent_state, "hparams", None)
+    if isinstance(hp, dict) and key in hp:
+      agent_state = agent_state.replace(hparams={**hp, key: jnp.asarray(value, jnp.asarray(hp[key]).dtype)})
+    elif hasattr(agent_state, key):
+      old = getattr(agent_state, key)
+      agent_state = agent_state.replace(**{key: jnp.asarray(value, jnp.asarray(old).dtype)})
+    else:
+      raise ValueError(f"per-seed hyperparameter {key!r} is not a traced leaf of this agent's TrainState")
+  return agent_state
+
+
+def make_train(cfg: config_lib.TrainConfig, env, eval_env, agent):
+  """Returns (init_fn, iteration_fn, eval_fn) for one seed; all pure, jittable and vmappable."""
+  cfg.check()
+  L = cfg.episode_len(env.episode_length)               # agent steps per episode
+  K = cfg.envs_per_seed
+  A = env.action_size
+  capacity = cfg.capacity(env.episode_length)
+  obs_shape = (cfg.image_size, cfg.image_size, 3)
+  steps_per_iter = cfg.env_steps_per_iteration(env.episode_length)
+  if L > env.episode_length:
+    raise ValueError(f"episode_steps {L} exceeds the env's episode length {env.episode_length}")
+  if K * (L + 1) > capacity:
+    raise ValueError(f"replay capacity {capacity} frames is smaller than one iteration's "
+                     f"{K * (L + 1)} frames (envs_per_seed x (episode steps + 1))")
+  prefill_frames = cfg.prefill_rounds() * K * (L + 1)
+  if min(prefill_frames, capacity) < cfg.seq_len:
+    raise ValueError(f"seq_len {cfg.seq_len} is longer than the {min(prefill_frames, capacity)} "
+                     "frames the prefill leaves in the replay")
+
+  def collect(act_fn, carry0, rng, level):
+    """K episodes in parallel -> (replay rows [K*(L+1), ...], mean episodic return)."""
+    traj = jax.vmap(lambda k: rollout_lib.rollout(env, act_fn, carry0, k, L, level))(jax.random.split(rng, K))
+    rows = {k: traj[k].reshape(K * (L + 1), *traj[k].shape[2:]) for k in replay.FIELDS}
+    return rows, traj["reward"].sum(axis=1).mean()
+
+  def random_act(carry, obs, prev_action, first, key):
+    del obs, prev_action, first
+    return carry, jax.random.uniform(key, (A,), jnp.float32, -1.0, 1.0)
+
+  def init_fn(rng, hparams: dict | None = None) -> RunState:
+    hparams = dict(hparams or {})
+    level = jnp.asarray(hparams.pop("level", cfg.level), jnp.int32)
+    k_agent, k_prefill, k_state = jax.random.split(rng, 3)
+    ts = apply_hparams(agent.init(k_agent), hparams)
+    buf = replay.init(capacity, obs_shape, A)
+
+    def prefill(buf, key):
+      rows, ret = collect(random_act, jnp.zeros(()), key, level)
+      return replay.insert(buf, rows), ret
+
+    buf, _ = jax.lax.scan(prefill, buf, jax.random.split(k_prefill, cfg.prefill_rounds()))
+    return RunState(agent=ts, replay=buf, rng=k_state, iteration=jnp.zeros((), jnp.int32),
+                    env_steps=jnp.asarray(cfg.prefill_env_steps(env.episode_length), jnp.int32),
+                    level=level)
+
+  def iteration_fn(state: RunState):
+    rng, k_upd, k_col = jax.random.split(state.rng, 3)
+
+    def one_update(ts, key):
+      k_sample, k_agent = jax.random.split(key)
+      batch = replay.sample(state.replay, k_sample, cfg.batch_size, cfg.seq_len)
+      return agent.update(ts, batch, k_agent)
+
+    ts, ms = jax.lax.scan(one_update, state.agent, jax.random.split(k_upd, cfg.updates_per_iter))
+    metrics = {k: jnp.mean(v) for k, v in ms.items()}
+
+    def explore_act(carry, obs, prev_action, first, key):
+      return agent.act(ts.params, carry, obs, prev_action, first, key, explore=True)
+
+    rows, train_return = collect(explore_act, agent.init_carry(), k_col, state.level)
+    metrics["train/return"] = train_return
+    new = state.replace(agent=ts, replay=replay.insert(state.replay, rows), rng=rng,
+                        iteration=state.iteration + 1, env_steps=state.env_steps + steps_per_iter)
+    return new, metrics
+
+  def eval_fn(state: RunState):
+    return evaluate.evaluate(cfg, eval_env, agent, state.agent.params,
+                             jax.random.fold_in(state.rng, _EVAL_SALT), state.level, L)
+
+  return init_fn, iteration_fn, eval_fn
+
+
+def per_seed_hparams(cfg: config_lib.TrainConfig) -> dict[str, np.ndarray]:
+  """config.per_seed as arrays with a leading seed axis (for vmapping init_fn)."""
+  out = {}
+  for key, values in cfg.per_seed.items():
+    out[key] = np.asarray(values, np.int32 if key == "level" else np.float32)
+  return out
+
+
+def seed_keys(cfg: config_lib.TrainConfig) -> jax.Array:
+  """uint32 [seeds, 2]: PRNGKey(seed + i) for seed i of the run (so seed i equals a 1-seed run)."""
+  return jax.vmap(jax.random.PRNGKey)(jnp.arange(cfg.seeds) + cfg.seed)

@@ -1,0 +1,74 @@
+"""The training program on the fake env/agent: init + iteration + eval jit and vmap over seeds, a
+vmapped 2-seed run equals two separate 1-seed runs, per-seed hyperparameters reach the state."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_infopower.train import config
+from mjx_infopower.train import program
+from tests.test_train_fakes import FakeAgent, FakeEnv
+
+
+def _cfg(**kw):
+  base = dict(image_size=8, env_steps=60, episode_steps=0, prefill_episodes=2, updates_per_iter=3,
+              batch_size=2, seq_len=4, eval_every=12, sim_points=5, seeds=2)
+  base.update(kw)
+  return config.load("debug", **base)
+
+
+def _program(cfg):
+  env, agent = FakeEnv(), FakeAgent()
+  return program.make_train(cfg, env, FakeEnv(), agent)
+
+
+def test_vmapped_seeds_equal_separate_runs():
+  cfg = _cfg(per_seed={"c0": [1000.0, 10.0], "level": [3, 1]})
+  init_fn, iteration_fn, eval_fn = _program(cfg)
+  keys = program.seed_keys(cfg)
+  hp = program.per_seed_hparams(cfg)
+  init_v = jax.jit(jax.vmap(init_fn))
+  iter_v = jax.jit(jax.vmap(iteration_fn))
+  eval_v = jax.jit(jax.vmap(eval_fn))
+  state = init_v(keys, hp)
+  assert state.replay.obs.shape[0] == 2 and state.replay.obs.dtype == jnp.uint8
+  np.testing.assert_array_equal(state.level, [3, 1])
+  np.testing.assert_allclose(state.agent.hparams["c0"], [1000.0, 10.0])
+  # prefill: 2 episodes of 7 frames each per seed, first flags on the episode starts
+  assert int(state.replay.written[0]) == 14 and int(state.env_steps[0]) == 2 * 6 * 2
+  np.testing.assert_array_equal(np.asarray(state.replay.first[0, :14]), np.arange(14) % 7 == 0)
+  for _ in range(2):
+    state, m = iter_v(state)
+  assert set(m) >= {"loss/model", "dual/lambda", "train/return"} and m["train/return"].shape == (2,)
+  ev = eval_v(state)
+  assert ev["frames"].shape == (2, 7, 8, 8, 3) and ev["frames"].dtype == jnp.uint8
+  assert np.all((np.asarray(ev["sim"]) >= 0) & (np.asarray(ev["sim"]) <= 1)), ev["sim"]
+
+  # the same two seeds run one at a time, unbatched and unjitted-by-vmap
+  for i in range(2):
+    one = init_fn(keys[i], jax.tree.map(lambda x: x[i], hp))
+    it1 = jax.jit(iteration_fn)
+    for _ in range(2):
+      one, m1 = it1(one)
+    ev1 = jax.jit(eval_fn)(one)
+    mine = jax.tree.map(lambda x: np.asarray(x[i]), state)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6), mine,
+                 jax.tree.map(np.asarray, one))
+    for k in m:
+      np.testing.assert_allclose(m1[k], m[k][i], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ev1["eval/return"], ev["eval/return"][i], rtol=1e-5)
+    np.testing.assert_array_equal(ev1["frames"], ev["frames"][i])
+  # seeds differ from each other
+  assert not np.allclose(state.agent.params["enc"][0], state.agent.params["enc"][1])
+
+
+def test_bad_sizes_are_refused_with_the_field_name():
+  with pytest.raises(ValueError, match="seq_len 40"):
+    _program(_cfg(seq_len=40))
+  with pytest.raises(ValueError, match="replay capacity 3"):
+    _program(_cfg(replay_capacity=3))
+  with pytest.raises(ValueError, match="per_seed\\['c0'\\] has 1 values for 2 seeds"):
+    _cfg(per_seed={"c0": [1.0]})
+  with pytest.raises(ValueError, match="not a traced leaf"):
+    init_fn, _, _ = _program(_cfg(seeds=1, per_seed={"empowerment_weight": [2.0]}))
+    program.apply_hparams(FakeAgent().init(jax.random.PRNGKey(0)), {"nonexistent": 1.0})
