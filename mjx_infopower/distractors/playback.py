@@ -1,0 +1,156 @@
+"""Video playback state and on-device compositing of background distractors.
+
+A `Distractor` holds its videos as one static device array `uint8 [V, F, S, S, 3]` and offers
+three pure functions: `init(rng)`, `advance(dstate, rng)` and `composite(dstate, rgb,
+segmentation, floor_geom_ids)`. Everything that changes per step (video index, frame index,
+steps since the last switch, distractor level) is the small pytree `DistractorState`, so all of
+it runs inside the jitted env step, under `vmap`, with no host call.
+
+Paper pointers (InfoPower, ICLR 2022): videos change every 50 agent steps (Sec. 5, Fig. 4);
+levels L1/L2/L3 are centred distractor windows of 32x32, 40x40 and 64x64 pixels at 64x64
+(App. "Result on varying distractor levels", Table 1); the initial video is random (App. A.3).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+# Window side per level at the paper's 64x64 (Table 1); scaled with the image size.
+LEVEL_WINDOWS_AT_64 = (32, 40, 64)
+SWITCH_EVERY = 50  # agent steps between video changes (paper, Sec. 5)
+
+
+@struct.dataclass
+class DistractorState:
+    """Playback position of one environment's background video (all int32 scalars)."""
+
+    video: jax.Array  # int32 []: index into the video axis V
+    frame: jax.Array  # int32 []: index into the frame axis F
+    steps: jax.Array  # int32 []: agent steps since the current video started
+    level: jax.Array  # int32 []: distractor level 1, 2 or 3 (traced, so it can be vmapped)
+
+
+def window_sizes(image_size: int) -> tuple[int, ...]:
+    """Window side in pixels for levels 1, 2, 3 at `image_size` (32/40/64 at 64, Table 1)."""
+    return tuple(int(round(image_size * w / 64)) for w in LEVEL_WINDOWS_AT_64)
+
+
+def window_mask(level: jax.Array, image_size: int) -> jax.Array:
+    """bool [S, S]: True inside the centred distractor window of `level` (traced int)."""
+    sizes = jnp.asarray(window_sizes(image_size), jnp.int32)
+    w = sizes[jnp.clip(jnp.asarray(level, jnp.int32), 1, 3) - 1]
+    start = (image_size - w) // 2
+    idx = jnp.arange(image_size, dtype=jnp.int32)
+    inside = (idx >= start) & (idx < start + w)
+    return inside[:, None] & inside[None, :]
+
+
+class Distractor:
+    """Static video bank plus the pure playback and compositing functions.
+
+    Args:
+      videos: uint8 [V, F, S, S, 3], the video bank (host or device array).
+      weights: float [V] sampling probabilities of each video (normalised here), or None for
+        uniform. The "natural" kind gives agent-behind-agent videos a third of the mass.
+      level: default level for `init` (1, 2 or 3).
+      ground_plane_alpha: opacity of the floor over the video, as the Distracting Control
+        Suite's `ground_plane_alpha` (1.0: floor opaque, no video; 0.0: video replaces it).
+      switch_every: agent steps between video changes.
+      names: optional names of the videos (for people; not used on device).
+    """
+
+    def __init__(self, videos, weights=None, level: int = 3, ground_plane_alpha: float = 0.3,
+                 switch_every: int = SWITCH_EVERY, names: Sequence[str] | None = None,
+                 kind: str = "custom"):
+        videos = np.asarray(videos)
+        if videos.ndim != 5 or videos.shape[-1] != 3 or videos.shape[2] != videos.shape[3]:
+            raise ValueError(f"videos must be uint8 [V, F, S, S, 3], got shape {videos.shape}")
+        if videos.dtype != np.uint8:
+            raise ValueError(f"videos must be uint8, got {videos.dtype}")
+        if videos.shape[0] < 1 or videos.shape[1] < 1:
+            raise ValueError(f"need at least one video of one frame, got shape {videos.shape}")
+        if level not in (1, 2, 3):
+            raise ValueError(f"level must be 1, 2 or 3 (windows {LEVEL_WINDOWS_AT_64}), got {level!r}")
+        if not 0.0 <= float(ground_plane_alpha) <= 1.0:
+            raise ValueError(f"ground_plane_alpha must be in [0, 1], got {ground_plane_alpha}")
+        if int(switch_every) < 1:
+            raise ValueError(f"switch_every must be >= 1, got {switch_every}")
+        V = videos.shape[0]
+        if weights is None:
+            weights = np.ones(V)
+        weights = np.asarray(weights, np.float64)
+        if weights.shape != (V,) or np.any(weights < 0) or weights.sum() <= 0:
+            raise ValueError(f"weights must be [V]={V} non-negative with a positive sum, got {weights}")
+        self.kind = kind
+        self.num_videos, self.num_frames, self.image_size = V, videos.shape[1], videos.shape[2]
+        self.videos = jnp.asarray(videos)  # uint8 [V, F, S, S, 3], static
+        self.weights = jnp.asarray(weights / weights.sum(), jnp.float32)
+        self.level = int(level)
+        self.ground_plane_alpha = float(ground_plane_alpha)
+        self.switch_every = int(switch_every)
+        self.names = tuple(names) if names is not None else tuple(f"video{i}" for i in range(V))
+        if len(self.names) != V:
+            raise ValueError(f"{len(self.names)} names for {V} videos")
+
+    def __repr__(self):
+        return (f"Distractor(kind={self.kind!r}, videos={tuple(self.videos.shape)}, level={self.level}, "
+                f"ground_plane_alpha={self.ground_plane_alpha}, switch_every={self.switch_every})")
+
+    # -- playback --------------------------------------------------------------------------
+    def _pick(self, rng, exclude=None):
+        """Random (video, start frame); a new video differs from `exclude` when V > 1."""
+        k_video, k_frame = jax.random.split(rng)
+        logits = jnp.log(self.weights)
+        if exclude is not None and self.num_videos > 1:
+            logits = jnp.where(jnp.arange(self.num_videos) == exclude, -jnp.inf, logits)
+        video = jax.random.categorical(k_video, logits).astype(jnp.int32)
+        frame = jax.random.randint(k_frame, (), 0, self.num_frames, dtype=jnp.int32)
+        return video, frame
+
+    def init(self, rng, level=None) -> DistractorState:
+        """Random video and start frame; `level` (int or traced) overrides the default level."""
+        video, frame = self._pick(rng)
+        level = self.level if level is None else level
+        return DistractorState(video=video, frame=frame, steps=jnp.zeros((), jnp.int32),
+                               level=jnp.asarray(level, jnp.int32))
+
+    def advance(self, dstate: DistractorState, rng) -> DistractorState:
+        """One agent step of playback: next frame (looping); a new random video every
+        `switch_every` steps (50 in the paper)."""
+        steps = dstate.steps + 1
+        switch = steps >= self.switch_every
+        new_video, new_frame = self._pick(rng, exclude=dstate.video)
+        return dstate.replace(
+            video=jnp.where(switch, new_video, dstate.video),
+            frame=jnp.where(switch, new_frame, (dstate.frame + 1) % self.num_frames),
+            steps=jnp.where(switch, 0, steps).astype(jnp.int32),
+        )
+
+    def frame(self, dstate: DistractorState) -> jax.Array:
+        """uint8 [S, S, 3]: the current background frame."""
+        return self.videos[dstate.video, dstate.frame]
+
+    # -- compositing -----------------------------------------------------------------------
+    def composite(self, dstate: DistractorState, rgb, segmentation, floor_geom_ids=()) -> jax.Array:
+        """uint8 [S, S, 3]: `rgb` with the video where `segmentation == -1`, and blended under
+        the floor (`segmentation` in `floor_geom_ids`) at opacity `ground_plane_alpha`, inside
+        the level's centred window; agent pixels and pixels outside the window are untouched."""
+        S = self.image_size
+        assert rgb.shape == (S, S, 3), (rgb.shape, (S, S, 3))
+        assert segmentation.shape == (S, S), (segmentation.shape, (S, S))
+        bg = self.frame(dstate)
+        window = window_mask(dstate.level, S)
+        background = (segmentation == -1) & window
+        out = jnp.where(background[..., None], bg, rgb.astype(jnp.uint8))
+        floor_ids = tuple(int(i) for i in floor_geom_ids)
+        if floor_ids and self.ground_plane_alpha < 1.0:
+            floor = jnp.isin(segmentation, jnp.asarray(floor_ids, jnp.int32)) & window
+            a = self.ground_plane_alpha
+            blend = a * rgb.astype(jnp.float32) + (1.0 - a) * bg.astype(jnp.float32)
+            blend = jnp.clip(jnp.round(blend), 0, 255).astype(jnp.uint8)
+            out = jnp.where(floor[..., None], blend, out)
+        return out
