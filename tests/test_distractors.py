@@ -330,3 +330,65 @@ def test_default_ground_plane_alpha_follows_dcs():
     assert distractors.default_ground_plane_alpha("quadruped-walk") == 0.3
     dist = distractors.make("procedural", image_size=8, task="finger-spin", num_videos=2, frames=1)
     assert dist.ground_plane_alpha == 0.3
+
+
+# -- agent-behind-agent --------------------------------------------------------------------------
+class _FakeEnv:
+    """A square whose position integrates the actions, drawn on a plain backdrop (pure JAX)."""
+
+    action_size = 2
+
+    def __init__(self, size):
+        self.size = size
+
+    def reset(self, rng):
+        return jax.random.uniform(rng, (2,), minval=4.0, maxval=self.size - 4.0)
+
+    def step(self, state, action):
+        return jnp.clip(state + 2.0 * action, 0.0, self.size - 1.0)
+
+    def render(self, state):
+        idx = jnp.arange(self.size)
+        on = (jnp.abs(idx[:, None] - state[0]) < 3) & (jnp.abs(idx[None, :] - state[1]) < 3)
+        rgb = jnp.where(on[..., None], jnp.array([250, 120, 0], jnp.uint8), jnp.uint8(40))
+        return {"rgb": rgb, "segmentation": jnp.where(on, 1, -1)}
+
+
+def test_agent_videos_record_shift_cache(tmp_path):
+    kw = dict(size=16, frames=6, num_videos=3, test_fraction=0.0, split="all",
+              cache_dir=str(tmp_path), env=_FakeEnv(16))
+    from mjx_infopower.distractors import agent
+
+    vids, names = agent.load("fake-task", **kw)
+    assert vids.shape == (3, 6, 16, 16, 3) and len(os.listdir(tmp_path)) == 1
+    assert names == [f"agent-fake-task-0-{i}" for i in range(3)]
+    # The agent moves: frames differ within a video, and videos differ from each other.
+    assert not np.array_equal(vids[0, 0], vids[0, 5]) and not np.array_equal(vids[0], vids[1])
+    # Frame 0 is the reset state, as the env renders it.
+    env = _FakeEnv(16)
+    first = env.render(env.reset(jax.random.split(jax.random.fold_in(jax.random.key(0), 1))[0]))["rgb"]
+    np.testing.assert_array_equal(vids[1, 0], first)
+    shifted, snames = agent.load("fake-task", shifted=True, **kw)
+    assert len(os.listdir(tmp_path)) == 1  # same cache entry
+    px = 4  # 0.25 * 16
+    np.testing.assert_array_equal(shifted[0][..., px:, :], vids[0][..., :-px, :])  # even: right
+    np.testing.assert_array_equal(shifted[1][..., :-px, :], vids[1][..., px:, :])  # odd: left
+    assert snames[0].startswith("shifted-agent")
+    grey, _ = agent.load("fake-task", grayscale=True, **kw)
+    np.testing.assert_array_equal(grey[..., 0], grey[..., 2])
+
+
+def test_natural_mixes_agent_videos_one_in_three(tmp_path):
+    dist = distractors.make("natural", image_size=16, num_videos=4, frames=3, num_agent_videos=2,
+                            test_fraction=0.0, split="all", cache_dir=str(tmp_path),
+                            agent_env=_FakeEnv(16))
+    assert dist.videos.shape == (6, 3, 16, 16, 3)
+    assert [n.split("-")[0] for n in dist.names] == ["procedural"] * 4 + ["agent"] * 2
+    np.testing.assert_allclose(np.asarray(dist.weights)[4:].sum(), 1 / 3, atol=1e-6)
+    d = jax.vmap(dist.init)(jax.random.split(jax.random.key(0), 600))
+    share = float(np.mean(np.asarray(d.video) >= 4))
+    assert abs(share - 1 / 3) < 0.07, share
+    only = distractors.make("shifted-agent", image_size=16, frames=3, num_agent_videos=2,
+                            test_fraction=0.0, split="all", cache_dir=str(tmp_path),
+                            agent_env=_FakeEnv(16))
+    assert only.videos.shape == (2, 3, 16, 16, 3) and only.kind == "shifted-agent"

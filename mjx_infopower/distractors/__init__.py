@@ -49,12 +49,13 @@ def _procedural_bank(image_size, frames, grayscale, split, seed, num_videos, tes
 
 
 def _agent_bank(task, shifted, image_size, frames, grayscale, split, seed, num_agent_videos,
-                test_fraction, agent_shift, cache_dir):
+                test_fraction, agent_shift, cache_dir, agent_env):
     from mjx_infopower.distractors import agent  # imports envs lazily: envs imports us
 
     return agent.load(task, shifted=shifted, size=image_size, frames=frames, grayscale=grayscale,
                       split=split, seed=seed, num_videos=num_agent_videos,
-                      test_fraction=test_fraction, shift=agent_shift, cache_dir=cache_dir)
+                      test_fraction=test_fraction, shift=agent_shift, cache_dir=cache_dir,
+                      env=agent_env)
 
 
 def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: str | None = None,
@@ -63,7 +64,7 @@ def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: 
          switch_every: int = SWITCH_EVERY, ground_plane_alpha: float | None = None,
          agent_fraction: float = 1 / 3, num_agent_videos: int = DEFAULT_AGENT_VIDEOS,
          agent_shift: float = 0.25, cache_dir: str | None = None,
-         skip_unreadable: bool = False) -> Distractor:
+         skip_unreadable: bool = False, agent_env=None) -> Distractor:
     """Build a distractor (host side, once). Returns a `Distractor` with pure init/advance/composite.
 
     Args:
@@ -86,6 +87,7 @@ def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: 
       agent_shift: sideways shift of "shifted-agent" videos, as a fraction of the image width.
       cache_dir: where decoded / recorded videos are cached (default ~/.cache/mjx_infopower).
       skip_unreadable: skip undecodable files (listed in a warning) instead of raising.
+      agent_env: env to record agent videos with, instead of `envs.make(task, distractor=None)`.
     """
     if kind not in KINDS:
         raise ValueError(f"unknown distractor kind {kind!r}; choose one of {KINDS} "
@@ -103,7 +105,7 @@ def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: 
     alpha = default_ground_plane_alpha(task) if ground_plane_alpha is None else float(ground_plane_alpha)
     common = dict(level=level, ground_plane_alpha=alpha, switch_every=switch_every, kind=kind)
     agent_args = (image_size, frames, grayscale, split, seed, num_agent_videos, test_fraction,
-                  agent_shift, cache_dir)
+                  agent_shift, cache_dir, agent_env)
 
     if kind in ("agent", "shifted-agent"):
         vids, names = _agent_bank(task, kind == "shifted-agent", *agent_args)
