@@ -1,0 +1,82 @@
+"""Behaviour learning on imagined latent rollouts (sec:practical "Planning objective"; Dreamer,
+Hafner et al. 2020, eqs. 5-8): tanh-Gaussian actor and value net trained on lambda-returns of
+H-step prior rollouts started from every posterior state of the batch.
+
+Imagined reward of state z_k (k = 1..H), reached from z_{k-1} by a_{k-1} ~ pi(. | z_{k-1}):
+    r_k = E[q(r | z_k)] + w * (log q_psi(a_{k-1} | z_k, z_{k-1}) - log pi(a_{k-1} | z_{k-1}))
+the second term the one-sample empowerment bound (empowerment.py), w the traced empowerment
+weight, present only when cfg.empowerment_policy. The actor maximises the lambda-return by
+backpropagating through the dynamics (Dreamer's analytic gradient); world-model parameters are
+constants here.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjx_infopower.agents import config as config_lib, dists, empowerment, rssm
+
+
+def lambda_return(reward, value, bootstrap, discount: float, lambda_: float):
+  """Dreamer's TD(lambda) return over the time axis 0 (reversed lax.scan):
+
+      R_k = r_k + discount * ((1 - lambda) V_{k+1} + lambda R_{k+1}),  R_{K} := bootstrap,
+
+  with V_{k+1} = value[k + 1] for k < K - 1 and bootstrap for k = K - 1. reward, value [K, N].
+  """
+  assert reward.shape == value.shape and bootstrap.shape == value.shape[1:], (
+      reward.shape, value.shape, bootstrap.shape)
+  next_value = jnp.concatenate([value[1:], bootstrap[None]], 0)
+  inputs = reward + discount * (1.0 - lambda_) * next_value
+
+  def step(agg, inp):
+    ret = inp + discount * lambda_ * agg
+    return ret, ret
+
+  _, returns = jax.lax.scan(step, bootstrap, inputs, reverse=True)
+  return returns
+
+
+def make_policy(nets, actor_params):
+  """policy(feat, rng) -> (action, log_prob): a reparameterised tanh-Gaussian sample."""
+  def policy(feat, rng):
+    mean, std = nets.actor.apply(actor_params, feat)
+    return dists.tanh_gaussian_sample(rng, mean, std)
+  return policy
+
+
+def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params, model_params,
+                  start, emp_weight, rng):
+  """Actor loss + value loss on one imagined rollout; returns (loss, metrics).
+
+  `start`: posterior states, dict of [N, .] (stop_gradient applied here). The actor loss sees the
+  value net through stop_gradient and the value loss sees the rollout through stop_gradient, so
+  one gradient of the sum gives each network exactly its own Dreamer gradient.
+  """
+  model_params = jax.lax.stop_gradient(model_params)
+  start = jax.lax.stop_gradient(start)
+  H = cfg.horizon
+  states, actions, log_pi = rssm.imagine(nets.rssm, model_params["rssm"], start,
+                                         make_policy(nets, actor_params), H, rng)
+  feat = rssm.feature(states)                                                  # [H + 1, N, D]
+  N = feat.shape[1]
+  reward = nets.reward.apply(model_params["reward"], feat[1:])[..., 0]         # [H, N]
+  metrics = {"behavior/reward": jnp.mean(reward)}
+  if cfg.empowerment_policy:
+    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[1:],
+                                         feat[:-1], actions)
+    bonus = empowerment.bound(log_q, log_pi)                                   # [H, N]
+    reward = reward + emp_weight * bonus
+    metrics["behavior/empowerment"] = jnp.mean(bonus)
+  value = nets.value.apply(jax.lax.stop_gradient(value_params), feat[1:])[..., 0]  # [H, N]
+  assert reward.shape == value.shape == (H, N), (reward.shape, value.shape, (H, N))
+  # Dreamer: returns for states 1..H-1, bootstrapped with V(z_H).
+  returns = lambda_return(reward[:-1], value[:-1], value[-1], cfg.discount, cfg.lambda_)
+  weight = cfg.discount ** jnp.arange(H - 1, dtype=jnp.float32)[:, None]      # [H-1, 1]
+  actor_loss = -jnp.mean(weight * returns)
+  value_pred = nets.value.apply(value_params, jax.lax.stop_gradient(feat[1:-1]))[..., 0]
+  value_loss = jnp.mean(weight * 0.5 * (value_pred - jax.lax.stop_gradient(returns)) ** 2)
+  metrics.update({"loss/actor": actor_loss, "loss/value": value_loss,
+                  "behavior/return": jnp.mean(returns), "behavior/entropy": -jnp.mean(log_pi)})
+  return actor_loss + value_loss, metrics

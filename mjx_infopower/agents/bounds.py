@@ -1,0 +1,67 @@
+"""Lower bounds on I(O; Z) (sec:contrastive) and the KL term with free nats (sec:practical).
+
+Contrastive bounds take a score matrix S [N, N] with S[i, j] = f(z_i, o_j): row i is latent i
+scored against every observation of the batch; the positive pair is the diagonal and every other
+observation of the B x T batch (across time and across sequences) is a negative. Each returns the
+estimate of I per sample (a mean over the N rows), in nats.
+
+- NWJ (Nguyen, Wainwright, Jordan; paper eq. in sec:contrastive):
+    I >= E_p(z,o)[f(z, o)] - e^{-1} E_p(z)p(o)[e^{f(z, o)}]
+  The paper writes both expectations under q(z|o)p(o); the second must be under the product of
+  marginals (Poole et al. 2019, "NWJ"), which is what the off-diagonal pairs sample.
+- InfoNCE (van den Oord et al.; Poole et al. eq. 12):
+    I >= E[ f(z_i, o_i) - log (1/N) sum_j e^{f(z_i, o_j)} ]  <= log N
+  The paper's form drops the positive from the denominator (sum over t' != t); that is not a
+  bound (it is unbounded above), so we keep the positive in, as the cited references do.
+- BA (Barber-Agakov): I >= E[log q(o | z)] + H(O); H(O) is constant, so the reconstruction
+  log-likelihood is the objective (Dreamer's decoder; unit-variance Gaussian on pixels).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+_LOG_2PI = float(jnp.log(2.0 * jnp.pi))
+
+
+def _check_scores(scores):
+  if scores.ndim != 2 or scores.shape[0] != scores.shape[1] or scores.shape[0] < 2:
+    raise ValueError(f"scores must be a square [N, N] matrix with N >= 2, got {scores.shape}")
+  return jnp.asarray(scores, jnp.float32)
+
+
+def nwj(scores):
+  """NWJ estimate (nats per sample): mean_i S_ii - e^{-1} mean_{i != j} exp(S_ij).
+
+  The off-diagonal mean is formed with a log-sum-exp so large scores do not overflow early.
+  """
+  s = _check_scores(scores)
+  n = s.shape[0]
+  eye = jnp.eye(n, dtype=bool)
+  joint = jnp.mean(jnp.diagonal(s))
+  log_marg = jax.nn.logsumexp(jnp.where(eye, -jnp.inf, s)) - jnp.log(n * (n - 1.0))
+  return joint - jnp.exp(log_marg - 1.0)
+
+
+def infonce(scores):
+  """InfoNCE estimate (nats per sample): mean_i [S_ii - logsumexp_j S_ij] + log N, <= log N."""
+  s = _check_scores(scores)
+  n = s.shape[0]
+  return jnp.mean(jnp.diagonal(s) - jax.nn.logsumexp(s, axis=1)) + jnp.log(float(n))
+
+
+def ba_log_likelihood(target, mean):
+  """log N(target; mean, I) summed over the trailing image axes [H, W, C] -> [...]."""
+  target, mean = jnp.asarray(target, jnp.float32), jnp.asarray(mean, jnp.float32)
+  assert target.shape == mean.shape, (target.shape, mean.shape)
+  d = target.shape[-3] * target.shape[-2] * target.shape[-1]
+  return -0.5 * jnp.sum((target - mean) ** 2, axis=(-3, -2, -1)) - 0.5 * d * _LOG_2PI
+
+
+def kl_free_nats(kl, free_nats):
+  """Dreamer's free nats: max(mean KL, free_nats), the mean taken over every element of `kl`
+  (B x T). Below free_nats the term is constant, so it gives no gradient. Returns (clipped, mean).
+  """
+  mean_kl = jnp.mean(jnp.asarray(kl, jnp.float32))
+  return jnp.maximum(mean_kl, free_nats), mean_kl

@@ -1,0 +1,127 @@
+"""Agent configuration: one typed dataclass with the paper's defaults, and the named variants.
+
+Defaults follow the paper's appendix "Training details" (sec:appendixtraining) and, where the
+paper says "same as Dreamer", Dreamer (Hafner et al. 2020). Variants are configs, not code forks:
+`VARIANTS[name]` is an `AgentConfig`; `load(name, **overrides)` returns a copy with overrides.
+
+| variant                  | obs bound | empowerment in repr. | in policy | dual | paper                         |
+|--------------------------|-----------|----------------------|-----------|------|-------------------------------|
+| `infopower-nwj` (default)| NWJ       | yes                  | yes       | yes  | Fig. mainresult; Table levels, ablationmore "InfoPower NWJ" |
+| `infopower-nce`          | InfoNCE   | yes                  | yes       | yes  | Fig. ablations "InfoPower-NCE"; Table ablationmore "InfoPower NCE" |
+| `infopower-nwj-nopolicy` | NWJ       | yes                  | no        | yes  | Fig. ablations "InfoPower-NWJ - Policy" |
+| `dreamer`                | BA (recon)| no                   | no        | no   | Fig. mainresult "Dreamer"; Table ablationmore "Dreamer" (BA) |
+| `c-dreamer`              | InfoNCE   | no                   | no        | no   | Fig. mainresult "C-Dreamer"; Table ablationmore "Contrastive-Dreamer" |
+| `nongenerative-dreamer`  | NWJ       | no                   | no        | yes  | Table ablationmore "NonGenerative-Dreamer" (InfoPower without empowerment) |
+| `inverse-only`           | none      | yes                  | yes       | yes  | Table ablationmore "Inverse only" (InfoPower without the I(O;Z) term) |
+
+Paper notes: the appendix lists encoder channels "32, 65, 128, 256"; 65 is a typo for 64 (Dreamer's
+32/64/128/256), which is what we use. "dual" means the Lagrangian of sec:practical with lambda
+updated by dual descent; without it lambda stays at 1 and the model maximises the plain sum of
+terms, as Dreamer's ELBO and CVRL's contrastive objective do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+OBS_BOUNDS = ("nwj", "nce", "ba", "none")
+DTYPES = ("float32", "bfloat16")
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+  """Everything static about an agent. Traced hyperparameters (empowerment weight, c0) are copied
+  into the TrainState at init, so a caller can vmap them; the values here are their defaults."""
+
+  # --- networks (appendix sec:appendixtraining) ---
+  encoder_channels: tuple = (32, 64, 128, 256)   # 4 convs, kernel 4, stride 2 ("65" is a typo)
+  encoder_kernel: int = 4
+  deter: int = 200          # GRU deterministic state
+  stoch: int = 30           # Gaussian stochastic state (prior and posterior)
+  rssm_hidden: int = 200    # Dreamer's RSSM hidden layers
+  units: int = 300          # "all other models: three dense layers of 300 with ELU"
+  layers: int = 3
+  critic_dim: int = 200     # bilinear critic: z_hat^T W z with W critic_dim x critic_dim
+  min_std: float = 0.1      # RSSM stochastic std floor (Dreamer)
+  inverse_min_std: float = 0.05  # std floor of the inverse-dynamics Gaussian q(a_{t-1}|z_t,z_{t-1})
+  actor_init_std: float = 5.0    # Dreamer's tanh-Gaussian actor (mean 5 tanh(m/5), softplus std)
+  actor_min_std: float = 1e-4
+
+  # --- representation objective (sec:contrastive, sec:practical) ---
+  obs_bound: str = "nwj"    # "nwj" | "nce" | "ba" (Dreamer's reconstruction) | "none"
+  empowerment_repr: bool = True   # inverse-dynamics log-lik + policy entropy inside C_t
+  dual: bool = True         # Lagrangian with dual descent on lambda; False: lambda fixed at 1
+  free_nats: float = 3.0    # Dreamer: KL clipped below at 3 nats (mean over B x T)
+  c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
+  lambda_init: float = 1.0
+  dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)
+  lambda_max: float = 100.0
+
+  # --- behaviour (sec:practical "Planning objective"; Dreamer eq. 6) ---
+  horizon: int = 15
+  discount: float = 0.99
+  lambda_: float = 0.95
+  empowerment_policy: bool = True  # add weight * (log q(a|z',z) - log pi(a|z)) to imagined reward
+  empowerment_weight: float = 1.0
+  expl_noise: float = 0.3   # Dreamer's Gaussian exploration noise on the action
+
+  # --- optimisation ---
+  model_lr: float = 6e-4
+  actor_lr: float = 8e-5
+  value_lr: float = 8e-5
+  grad_clip: float = 100.0
+  adam_eps: float = 1e-5
+
+  # --- compute ---
+  compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
+
+  def __post_init__(self):
+    if self.obs_bound not in OBS_BOUNDS:
+      raise ValueError(f"obs_bound must be one of {OBS_BOUNDS}, got {self.obs_bound!r}")
+    if self.compute_dtype not in DTYPES:
+      raise ValueError(f"compute_dtype must be one of {DTYPES}, got {self.compute_dtype!r}")
+    if self.obs_bound == "none" and not self.empowerment_repr:
+      raise ValueError("obs_bound='none' without empowerment_repr leaves no representation loss")
+    if self.empowerment_policy and not self.empowerment_repr:
+      raise ValueError("empowerment_policy needs the inverse model, i.e. empowerment_repr=True")
+    for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon"):
+      if getattr(self, name) < 1:
+        raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+    if not self.encoder_channels:
+      raise ValueError("encoder_channels must name at least one conv layer")
+    if not 0.0 <= self.lambda_ <= 1.0 or not 0.0 < self.discount <= 1.0:
+      raise ValueError(f"need 0 <= lambda_ <= 1 and 0 < discount <= 1, got {self.lambda_}, {self.discount}")
+
+  def replace(self, **overrides) -> "AgentConfig":
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(self)}
+    if unknown:
+      raise TypeError(f"unknown AgentConfig fields: {sorted(unknown)}")
+    if "encoder_channels" in overrides:
+      overrides["encoder_channels"] = tuple(overrides["encoder_channels"])
+    return dataclasses.replace(self, **overrides)
+
+
+_BASE = AgentConfig()
+VARIANTS: dict[str, AgentConfig] = {
+    "infopower-nwj": _BASE,
+    "infopower-nce": _BASE.replace(obs_bound="nce"),
+    "infopower-nwj-nopolicy": _BASE.replace(empowerment_policy=False),
+    "dreamer": _BASE.replace(obs_bound="ba", empowerment_repr=False, empowerment_policy=False,
+                             dual=False),
+    "c-dreamer": _BASE.replace(obs_bound="nce", empowerment_repr=False, empowerment_policy=False,
+                               dual=False),
+    "nongenerative-dreamer": _BASE.replace(empowerment_repr=False, empowerment_policy=False),
+    "inverse-only": _BASE.replace(obs_bound="none"),
+}
+
+# Small sizes for CPU tests and smoke runs (16x16 or 32x32 images).
+DEBUG_OVERRIDES = dict(encoder_channels=(8, 16), deter=16, stoch=4, rssm_hidden=16, units=16,
+                       layers=2, critic_dim=8, horizon=3)
+
+
+def load(name: str, overrides: Optional[dict] = None) -> AgentConfig:
+  """Variant `name` with `overrides` (a dict of AgentConfig fields) applied."""
+  if name not in VARIANTS:
+    raise KeyError(f"unknown agent variant {name!r}; known: {sorted(VARIANTS)}")
+  return VARIANTS[name].replace(**(overrides or {}))

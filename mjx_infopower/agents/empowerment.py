@@ -1,0 +1,29 @@
+"""Variational empowerment I(A_{t-1}; Z_t | Z_{t-1}) (sec:controllable, appendix sec:derivations):
+
+    I(a_{t-1}; z_t | z_{t-1}) >= E[log q_psi(a_{t-1} | z_t, z_{t-1})] + E[H(pi(a_{t-1} | z_{t-1}))]
+
+q_psi is the inverse-dynamics model (a diagonal Gaussian over the action, tanh mean, std floor
+`inverse_min_std`); the entropy of the tanh-Gaussian policy has no closed form, so it is
+estimated with one reparameterised sample, H ~ -log pi(a), a ~ pi. The same bound is used inside
+the representation constraint C_t (world_model.py) and as the intrinsic reward of imagined
+rollouts (behavior.py).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from mjx_infopower.agents import dists
+
+
+def inverse_log_prob(inverse, params, feat, prev_feat, action):
+  """log q_psi(action | z_t = feat, z_{t-1} = prev_feat), [...] from [..., D] and [..., A]."""
+  assert feat.shape == prev_feat.shape, (feat.shape, prev_feat.shape)
+  assert feat.shape[:-1] == action.shape[:-1], (feat.shape, action.shape)
+  mean, std = inverse.apply(params, jnp.concatenate([feat, prev_feat], -1))
+  return dists.gaussian_log_prob(action, mean, std)
+
+
+def bound(log_q, log_pi):
+  """One-sample estimate of the empowerment lower bound: log q(a | z', z) - log pi(a | z)."""
+  return log_q - log_pi

@@ -1,0 +1,154 @@
+"""Networks of the world model and the actor-critic, at the paper's sizes (appendix
+sec:appendixtraining) by default: conv encoder 32/64/128/256 (kernel 4, stride 2), three dense
+layers of 300 with ELU for every other model, and the bilinear critic z_hat^T W z with W 200x200.
+
+`dtype` is the compute dtype (bf16 or f32); parameters are always f32 and every head returns f32.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax.numpy as jnp
+
+Dtype = Any
+
+
+def preprocess(obs):
+  """uint8 [..., H, W, 3] -> float32 in [-0.5, 0.5] (docs/INTERFACES.md convention)."""
+  return jnp.asarray(obs, jnp.float32) / 255.0 - 0.5
+
+
+def encoder_output_size(image_hw: Sequence[int], channels: Sequence[int], kernel: int) -> int:
+  """Size of the flattened conv embedding for an image of `image_hw` (VALID padding, stride 2).
+
+  Raises a ValueError naming the problem when the image is too small for the conv stack.
+  """
+  h, w = image_hw
+  for i in range(len(channels)):
+    h, w = (h - kernel) // 2 + 1, (w - kernel) // 2 + 1
+    if h < 1 or w < 1:
+      raise ValueError(f"image {tuple(image_hw)} too small for {len(channels)} convs of kernel "
+                       f"{kernel} stride 2 (spatial size <1 after layer {i + 1}); "
+                       "use fewer encoder_channels or larger images")
+  return h * w * channels[-1]
+
+
+class MLP(nn.Module):
+  """`layers` dense layers of `units` with ELU, then a linear output of `out` features (f32)."""
+  out: int
+  units: int = 300
+  layers: int = 3
+  dtype: Dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, x):
+    x = x.astype(self.dtype)
+    for _ in range(self.layers):
+      x = nn.elu(nn.Dense(self.units, dtype=self.dtype)(x))
+    return nn.Dense(self.out, dtype=self.dtype)(x).astype(jnp.float32)
+
+
+class Encoder(nn.Module):
+  """Dreamer's conv encoder: uint8 [..., H, W, 3] -> [..., E]; VALID convs, stride 2, ReLU."""
+  channels: Sequence[int] = (32, 64, 128, 256)
+  kernel: int = 4
+  dtype: Dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, obs):
+    lead = obs.shape[:-3]
+    x = preprocess(obs).reshape((-1,) + obs.shape[-3:]).astype(self.dtype)
+    for c in self.channels:
+      x = nn.relu(nn.Conv(c, (self.kernel, self.kernel), strides=(2, 2), padding="VALID",
+                          dtype=self.dtype)(x))
+    return x.reshape(lead + (-1,))
+
+
+class Decoder(nn.Module):
+  """Mirror of the encoder for Dreamer's reconstruction (BA) term: [..., D] -> mean image
+  [..., H, W, 3] in the preprocessed scale. Transposed convs (kernel 4, stride 2, SAME) double the
+  spatial size from (H, W) / 2^n; H and W must be divisible by 2^n for n conv layers."""
+  image_hw: Sequence[int]
+  channels: Sequence[int] = (32, 64, 128, 256)
+  kernel: int = 4
+  dtype: Dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, feat):
+    n = len(self.channels)
+    h, w = self.image_hw
+    if h % 2 ** n or w % 2 ** n:
+      raise ValueError(f"decoder needs image sides divisible by 2^{n}, got {(h, w)}")
+    h0, w0 = h // 2 ** n, w // 2 ** n
+    lead = feat.shape[:-1]
+    x = nn.Dense(h0 * w0 * self.channels[-1], dtype=self.dtype)(feat.astype(self.dtype))
+    x = x.reshape((-1, h0, w0, self.channels[-1]))
+    for c in list(self.channels[:-1])[::-1]:
+      x = nn.relu(nn.ConvTranspose(c, (self.kernel, self.kernel), strides=(2, 2), padding="SAME",
+                                   dtype=self.dtype)(x))
+    x = nn.ConvTranspose(3, (self.kernel, self.kernel), strides=(2, 2), padding="SAME",
+                         dtype=self.dtype)(x)
+    return x.astype(jnp.float32).reshape(lead + (h, w, 3))
+
+
+class BilinearCritic(nn.Module):
+  """Critic of the contrastive bounds: f(z_i, o_j) = z_hat_j^T W z_i (appendix, W dim x dim).
+
+  z_hat_j = Dense(dim)(encoder embedding of o_j); z_i = Dense(dim)(latent feature [stoch, deter]
+  of step i), a learned 200-d projection of the 230-d feature so W is the paper's 200x200.
+  Returns the score matrix S[i, j] (f32) over all N = B*T pairs: positives on the diagonal.
+  """
+  dim: int = 200
+  dtype: Dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, feat, embed):
+    assert feat.ndim == 2 and embed.ndim == 2 and feat.shape[0] == embed.shape[0], (
+        feat.shape, embed.shape)
+    z = nn.Dense(self.dim, dtype=self.dtype, name="latent_proj")(feat.astype(self.dtype))
+    z_hat = nn.Dense(self.dim, dtype=self.dtype, name="obs_proj")(embed.astype(self.dtype))
+    w = self.param("W", nn.initializers.lecun_normal(), (self.dim, self.dim), jnp.float32)
+    z, z_hat = z.astype(jnp.float32), z_hat.astype(jnp.float32)
+    return z @ w.T @ z_hat.T   # S[i, j] = z_hat_j^T W z_i
+
+
+class GaussianHead(nn.Module):
+  """MLP -> (mean, std) of a diagonal Gaussian with std = softplus(x) + min_std; mean squashed by
+  tanh when `tanh_mean` (actions in [-1, 1])."""
+  size: int
+  units: int = 300
+  layers: int = 3
+  min_std: float = 0.1
+  tanh_mean: bool = False
+  dtype: Dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, x):
+    out = MLP(2 * self.size, self.units, self.layers, self.dtype)(x)
+    mean, std = jnp.split(out, 2, axis=-1)
+    mean = jnp.tanh(mean) if self.tanh_mean else mean
+    return mean, nn.softplus(std) + self.min_std
+
+
+class Actor(nn.Module):
+  """Dreamer's tanh-Gaussian actor: pre-tanh mean 5 tanh(m / 5), std softplus(s + raw_init) + min.
+
+  Returns the pre-tanh (mean, std); see dists.tanh_gaussian_sample / tanh_gaussian_mode.
+  """
+  action_size: int
+  units: int = 300
+  layers: int = 3
+  init_std: float = 5.0
+  min_std: float = 1e-4
+  mean_scale: float = 5.0
+  dtype: Dtype = jnp.float32
+
+  @nn.compact
+  def __call__(self, feat):
+    out = MLP(2 * self.action_size, self.units, self.layers, self.dtype)(feat)
+    mean, std = jnp.split(out, 2, axis=-1)
+    raw_init = jnp.log(jnp.expm1(self.init_std))
+    mean = self.mean_scale * jnp.tanh(mean / self.mean_scale)
+    return mean, nn.softplus(std + raw_init) + self.min_std

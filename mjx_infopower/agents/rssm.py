@@ -1,0 +1,125 @@
+"""Dreamer's recurrent state-space model (RSSM): GRU deterministic state (200) and a Gaussian
+stochastic state (30) with a prior p(z_t | h_t) and a posterior q(z_t | h_t, o_t).
+
+Paper: sec:practical, the forward model q_chi(z_t | z_{t-1}, a_{t-1}) and the posterior
+p(z_t | z_{t-1}, a_{t-1}, o_t); sizes from the appendix. The module has single-step methods; the
+scans over time (`observe` for training and `latents`, `imagine` for behaviour) are plain functions
+so the actor's one-step `act` reuses exactly the same `obs_step`.
+
+A state is a dict of arrays {"deter": [.., deter], "stoch": [.., stoch], "mean", "std"}.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+State = dict
+
+
+def zero_state(deter: int, stoch: int, batch_shape=()) -> State:
+  z = lambda n: jnp.zeros(tuple(batch_shape) + (n,), jnp.float32)
+  return {"deter": z(deter), "stoch": z(stoch), "mean": z(stoch), "std": jnp.ones(
+      tuple(batch_shape) + (stoch,), jnp.float32)}
+
+
+def feature(state: State):
+  """Latent feature [stoch, deter] used by every head: [..., stoch + deter]."""
+  return jnp.concatenate([state["stoch"], state["deter"]], -1)
+
+
+class RSSM(nn.Module):
+  deter: int = 200
+  stoch: int = 30
+  hidden: int = 200
+  min_std: float = 0.1
+  dtype: Any = jnp.float32
+
+  def setup(self):
+    dense = lambda n, name: nn.Dense(n, dtype=self.dtype, name=name)
+    self.img_in = dense(self.hidden, "img_in")
+    self.gru = nn.GRUCell(self.deter, dtype=self.dtype, name="gru")
+    self.img_hidden = dense(self.hidden, "img_hidden")
+    self.img_stats = dense(2 * self.stoch, "img_stats")
+    self.obs_hidden = dense(self.hidden, "obs_hidden")
+    self.obs_stats = dense(2 * self.stoch, "obs_stats")
+
+  def _stats(self, x, layer):
+    mean, std = jnp.split(layer(x).astype(jnp.float32), 2, -1)
+    return mean, nn.softplus(std) + self.min_std
+
+  def img_step(self, state: State, action, rng, sample: bool = True) -> State:
+    """Prior step: (z_{t-1}, a_{t-1}) -> h_t -> p(z_t | h_t)."""
+    x = jnp.concatenate([state["stoch"], action.astype(jnp.float32)], -1).astype(self.dtype)
+    x = nn.elu(self.img_in(x))
+    deter, _ = self.gru(state["deter"].astype(self.dtype), x)
+    deter = deter.astype(jnp.float32)
+    mean, std = self._stats(nn.elu(self.img_hidden(deter.astype(self.dtype))), self.img_stats)
+    stoch = mean + std * jax.random.normal(rng, mean.shape) if sample else mean
+    return {"deter": deter, "stoch": stoch, "mean": mean, "std": std}
+
+  def obs_step(self, state: State, action, embed, rng, sample: bool = True):
+    """Posterior step: returns (posterior, prior) for o_t with embedding `embed`."""
+    r_prior, r_post = jax.random.split(rng)
+    prior = self.img_step(state, action, r_prior, sample)
+    x = jnp.concatenate([prior["deter"], embed.astype(jnp.float32)], -1).astype(self.dtype)
+    mean, std = self._stats(nn.elu(self.obs_hidden(x)), self.obs_stats)
+    stoch = mean + std * jax.random.normal(r_post, mean.shape) if sample else mean
+    return {"deter": prior["deter"], "stoch": stoch, "mean": mean, "std": std}, prior
+
+  def __call__(self, state, action, embed, rng):   # used only by init to create every parameter
+    return self.obs_step(state, action, embed, rng)
+
+
+def reset_where(first, state: State, action, zero: State):
+  """Zero the previous state and action where `first` (start of an episode)."""
+  keep = jnp.logical_not(first)[..., None]
+  state = jax.tree.map(lambda s, z: jnp.where(keep, s, z), state, zero)
+  return state, jnp.where(keep, action, 0.0)
+
+
+def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = True):
+  """Posterior and prior over a batch of sequences, one lax.scan over time.
+
+  embeds [B, T, E], actions [B, T, A] (action[t] led to obs[t]), firsts bool [B, T].
+  The state before t = 0 is zero (as at an episode start). Returns (post, prior), dicts of
+  [B, T, .] arrays.
+  """
+  B, T = firsts.shape
+  assert embeds.shape[:2] == (B, T) and actions.shape[:2] == (B, T), (
+      embeds.shape, actions.shape, (B, T))
+  zero = zero_state(rssm.deter, rssm.stoch, (B,))
+  swap = lambda x: jnp.swapaxes(x, 0, 1)
+
+  def step(state, inp):
+    embed, action, first, key = inp
+    state, action = reset_where(first, state, action, zero)
+    post, prior = rssm.apply(params, state, action, embed, key, sample, method=RSSM.obs_step)
+    return post, (post, prior)
+
+  keys = jax.random.split(rng, T)
+  _, (post, prior) = jax.lax.scan(step, zero, (swap(embeds), swap(actions), swap(firsts), keys))
+  return jax.tree.map(swap, post), jax.tree.map(swap, prior)
+
+
+def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, rng):
+  """Roll the prior forward `horizon` steps from `start` (dict of [N, .]) with actions from
+  `policy(feat, rng) -> (action, log_prob)`; one lax.scan (Dreamer's imagine_ahead).
+
+  Returns (states, actions, log_probs): states [H + 1, N, .] including the start at index 0;
+  actions[k] and log_probs[k] ([H, N, A] and [H, N]) were taken in states[k], leading to
+  states[k + 1]. Gradients flow through the actions into the dynamics (the actor's gradient);
+  the policy sees the feature with stop_gradient, as Dreamer.
+  """
+  def step(state, key):
+    k_act, k_img = jax.random.split(key)
+    action, log_prob = policy(jax.lax.stop_gradient(feature(state)), k_act)
+    succ = rssm.apply(params, state, action, k_img, method=RSSM.img_step)
+    return succ, (succ, action, log_prob)
+
+  _, (states, actions, log_probs) = jax.lax.scan(step, start, jax.random.split(rng, horizon))
+  states = jax.tree.map(lambda s0, s: jnp.concatenate([s0[None], s], 0), start, states)
+  return states, actions, log_probs

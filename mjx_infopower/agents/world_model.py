@@ -1,0 +1,158 @@
+"""World model: the networks, the representation objective (the Lagrangian of sec:practical) and
+the dual update of lambda (Algorithm 1, appendix sec:appendixprimaldual).
+
+    L = sum_t I_obs(o_t; z_t) + lambda (sum_t C_t - c0),
+    C_t = -KL(post_t || prior_t) + log q(r_t | z_t) [+ log q(a_{t-1} | z_t, z_{t-1}) + H(pi)]
+
+Scale (what c0 = 1000 means): both sums run over the T steps of one training sequence (the
+paper's sum over t = 0..H-1, H the sequence length, 50 at the paper's settings) and are averaged
+over the B sequences of the batch. So the constraint reads "per sequence of T steps, the forward,
+reward and empowerment bounds add up to at least c0 nats". Every C_t term is a per-step quantity:
+the KL is Dreamer's free-nats form (max(mean KL, free_nats), applied per step, so T * that in the
+sum); the empowerment term is summed over the T - 1 transitions inside a sequence that do not
+cross an episode start. The model is trained by gradient descent on -L / T: dividing by the
+constant T keeps Adam and the clip-at-100 on Dreamer's per-step scale and changes no optimum.
+lambda then takes a projected dual step lambda <- clip(lambda - dual_lr (C - c0), 0, lambda_max)
+with C measured on the batch (it rises while the constraint is violated, falls to 0 once met).
+With `dual=False` (Dreamer, C-Dreamer) lambda stays 1 and -L / T is the plain per-step objective
+(Dreamer's ELBO for obs_bound="ba").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+
+from mjx_infopower.agents import bounds, config as config_lib, dists, empowerment, networks, rssm
+
+
+@dataclasses.dataclass(frozen=True)
+class Nets:
+  """The flax modules of one agent (static; parameters live in the TrainState)."""
+  encoder: networks.Encoder
+  rssm: rssm.RSSM
+  reward: networks.MLP
+  inverse: Optional[networks.GaussianHead]
+  critic: Optional[networks.BilinearCritic]
+  decoder: Optional[networks.Decoder]
+  actor: networks.Actor
+  value: networks.MLP
+
+
+def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
+  """Modules for `cfg`; checks the image is large enough for the conv stack."""
+  if len(obs_shape) != 3 or obs_shape[-1] != 3:
+    raise ValueError(f"obs_shape must be (H, W, 3), got {tuple(obs_shape)}")
+  if action_size < 1:
+    raise ValueError(f"action_size must be >= 1, got {action_size}")
+  networks.encoder_output_size(obs_shape[:2], cfg.encoder_channels, cfg.encoder_kernel)
+  dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
+  mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt)
+  return Nets(
+      encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt),
+      rssm=rssm.RSSM(cfg.deter, cfg.stoch, cfg.rssm_hidden, cfg.min_std, dtype=dt),
+      reward=networks.MLP(1, **mlp),
+      inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
+                                     **mlp) if cfg.empowerment_repr else None),
+      critic=(networks.BilinearCritic(cfg.critic_dim, dtype=dt)
+              if cfg.obs_bound in ("nwj", "nce") else None),
+      decoder=(networks.Decoder(tuple(obs_shape[:2]), tuple(cfg.encoder_channels),
+                                cfg.encoder_kernel, dtype=dt) if cfg.obs_bound == "ba" else None),
+      actor=networks.Actor(action_size, init_std=cfg.actor_init_std, min_std=cfg.actor_min_std,
+                           **mlp),
+      value=networks.MLP(1, **mlp),
+  )
+
+
+def init_params(nets: Nets, obs_shape, action_size: int, rng) -> dict:
+  """{"model": {encoder, rssm, reward, [inverse], [critic], [decoder]}, "actor", "value"}."""
+  keys = iter(jax.random.split(rng, 8))
+  obs = jnp.zeros((2,) + tuple(obs_shape), jnp.uint8)
+  embed = jax.eval_shape(nets.encoder.init_with_output, next(keys), obs)[0]
+  embed = jnp.zeros(embed.shape, jnp.float32)
+  state = rssm.zero_state(nets.rssm.deter, nets.rssm.stoch, (2,))
+  feat = rssm.feature(state)
+  action = jnp.zeros((2, action_size), jnp.float32)
+  model = {
+      "encoder": nets.encoder.init(next(keys), obs),
+      "rssm": nets.rssm.init(next(keys), state, action, embed, next(keys)),
+      "reward": nets.reward.init(next(keys), feat),
+  }
+  k = next(keys)
+  if nets.inverse is not None:
+    model["inverse"] = nets.inverse.init(k, jnp.concatenate([feat, feat], -1))
+  if nets.critic is not None:
+    model["critic"] = nets.critic.init(k, feat, embed)
+  if nets.decoder is not None:
+    model["decoder"] = nets.decoder.init(k, feat)
+  return {"model": model, "actor": nets.actor.init(next(keys), feat),
+          "value": nets.value.init(next(keys), feat)}
+
+
+def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_params, batch,
+               lam, c0, rng):
+  """-L / T for one batch; returns (loss, (posterior states [B, T, .], metrics, C)).
+
+  `lam` and `c0` are traced scalars; gradients flow to `model_params` only (the actor enters the
+  entropy term of C with stop_gradient on its parameters).
+  """
+  obs, action, reward, first = batch["obs"], batch["action"], batch["reward"], batch["first"]
+  B, T = first.shape
+  assert obs.shape[:2] == (B, T) and action.shape[:2] == (B, T) and reward.shape == (B, T), (
+      obs.shape, action.shape, reward.shape, (B, T))
+  k_obs, k_ent = jax.random.split(rng)
+  embed = nets.encoder.apply(model_params["encoder"], obs)                       # [B, T, E]
+  post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs)
+  feat = rssm.feature(post)                                                      # [B, T, D]
+  metrics = {}
+
+  # Forward term: -KL(post || prior) with free nats.
+  kl = dists.gaussian_kl(post["mean"], post["std"], prior["mean"], prior["std"])  # [B, T]
+  kl_clipped, kl_mean = bounds.kl_free_nats(kl, cfg.free_nats)
+  # Reward term: log q(r | z), unit-variance Gaussian.
+  reward_ll = dists.gaussian_log_prob(reward[..., None],
+                                      nets.reward.apply(model_params["reward"], feat), 1.0)
+  c_seq = T * (jnp.mean(reward_ll) - kl_clipped)
+  metrics.update({"loss/kl": kl_mean, "loss/reward": jnp.mean(reward_ll)})
+
+  if nets.inverse is not None:   # empowerment: log q(a_{t-1} | z_t, z_{t-1}) + H(pi(. | z_{t-1}))
+    valid = jnp.logical_not(first[:, 1:]).astype(jnp.float32)                    # [B, T-1]
+    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[:, 1:],
+                                         feat[:, :-1], action[:, 1:])
+    mean, std = nets.actor.apply(jax.lax.stop_gradient(actor_params), feat[:, :-1])
+    _, log_pi = dists.tanh_gaussian_sample(k_ent, mean, std)
+    emp = empowerment.bound(log_q, log_pi)                                       # [B, T-1]
+    c_seq = c_seq + jnp.mean(jnp.sum(valid * emp, axis=1))
+    n_valid = jnp.maximum(jnp.sum(valid), 1.0)
+    metrics.update({"loss/inverse": jnp.sum(valid * log_q) / n_valid,
+                    "loss/entropy": -jnp.sum(valid * log_pi) / n_valid})
+
+  # Observation term I(o_t; z_t), estimated per step.
+  if cfg.obs_bound in ("nwj", "nce"):
+    scores = nets.critic.apply(model_params["critic"], feat.reshape(B * T, -1),
+                               embed.reshape(B * T, -1))
+    i_step = bounds.nwj(scores) if cfg.obs_bound == "nwj" else bounds.infonce(scores)
+  elif cfg.obs_bound == "ba":
+    recon = nets.decoder.apply(model_params["decoder"], feat)
+    i_step = jnp.mean(bounds.ba_log_likelihood(networks.preprocess(obs), recon))
+  else:
+    i_step = jnp.zeros((), jnp.float32)
+  if cfg.obs_bound != "none":
+    metrics["loss/" + {"nwj": "nwj", "nce": "nce", "ba": "recon"}[cfg.obs_bound]] = i_step
+
+  lagrangian = T * i_step + lam * (c_seq - c0)
+  loss = -lagrangian / T
+  metrics.update({"mi/obs": i_step, "constraint/C": c_seq, "loss/model": loss})
+  return loss, (post, metrics, c_seq)
+
+
+def dual_update(cfg: config_lib.AgentConfig, lam, c_seq, c0):
+  """Projected dual descent on lambda: dL/dlambda = C - c0 (no-op when cfg.dual is False)."""
+  if not cfg.dual:
+    return lam
+  step = lam - cfg.dual_lr * (jax.lax.stop_gradient(c_seq) - c0)
+  return jnp.clip(step, 0.0, cfg.lambda_max)
+
