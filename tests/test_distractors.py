@@ -17,6 +17,12 @@ from mjx_infopower.distractors import convert, playback, procedural, video_files
 S = 32  # image side in most tests
 
 
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path, monkeypatch):
+    """Keep every cache write of these tests out of ~/.cache."""
+    monkeypatch.setenv("MJX_INFOPOWER_CACHE", str(tmp_path / "default-cache"))
+
+
 def _bank(V=3, F=7, size=S, seed=0):
     """Random uint8 [V, F, S, S, 3] with every frame distinct."""
     return np.random.default_rng(seed).integers(0, 256, (V, F, size, size, 3), dtype=np.uint8)
@@ -182,6 +188,8 @@ def test_procedural_split_deterministic_disjoint():
     again = distractors.make("procedural", image_size=8, num_videos=10, frames=2, split="test")
     assert again.names == te.names
     np.testing.assert_array_equal(again.videos, te.videos)
+    np.testing.assert_array_equal(te.videos, procedural.videos(0, [int(n.split("-")[-1]) for n in te.names], 2, 8))
+    assert len(os.listdir(os.environ["MJX_INFOPOWER_CACHE"])) == 2  # train and test, each once
 
 
 def test_split_indices_paper_ratio():

@@ -37,7 +37,7 @@ def default_ground_plane_alpha(task: str) -> float:
     return 0.3
 
 
-def _procedural_bank(image_size, frames, grayscale, split, seed, num_videos, test_fraction):
+def _procedural_bank(image_size, frames, grayscale, split, seed, num_videos, test_fraction, cache_dir):
     n = DEFAULT_PROCEDURAL_VIDEOS if num_videos is None else int(num_videos)
     if n < 1:
         raise ValueError(f"num_videos must be >= 1, got {num_videos}")
@@ -45,7 +45,7 @@ def _procedural_bank(image_size, frames, grayscale, split, seed, num_videos, tes
     if idx.size == 0:
         raise ValueError(f"split {split!r} of {n} procedural videos is empty (test_fraction={test_fraction})")
     names = [f"procedural-{seed}-{i}" for i in idx]
-    return procedural.videos(seed, idx, frames, image_size, grayscale), names
+    return procedural.cached_videos(seed, idx, frames, image_size, grayscale, cache_dir), names
 
 
 def _agent_bank(task, shifted, image_size, frames, grayscale, split, seed, num_agent_videos,
@@ -118,7 +118,7 @@ def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: 
             skip_unreadable=skip_unreadable)
     else:
         base, base_names = _procedural_bank(image_size, frames, grayscale, split, seed,
-                                            num_videos, test_fraction)
+                                            num_videos, test_fraction, cache_dir)
     if kind == "procedural" or agent_fraction == 0.0:
         return Distractor(base, names=base_names, **common)
 

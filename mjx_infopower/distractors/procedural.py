@@ -7,17 +7,19 @@ drifting smoothly (a Fourier phase shift per frame) and slowly morphing (a rotat
 independent noise fields, which keeps the spectrum), with a few soft blobs moving along smooth
 paths on top. Consecutive frames are strongly correlated, as in the paper's ILSVRC videos.
 
-Cost: NumPy FFTs, about 10-30 ms per 100-frame 64x64 video on one CPU core; nothing is cached.
+Cost: NumPy FFTs, about 0.1 s per 100-frame 64x64 video on one CPU core, so `cached_videos`
+keeps them on disk (keyed by seed, indices, sizes and this file's source).
 Video `i` of a seed is drawn from `np.random.default_rng([seed, i])`, so train and test splits
 (disjoint index sets) use different seeds, and a video does not depend on how many are made.
 """
 from __future__ import annotations
 
+import hashlib
 from typing import Sequence
 
 import numpy as np
 
-from mjx_infopower.distractors import convert
+from mjx_infopower.distractors import cache, convert
 
 
 def _noise_fields(rng: np.random.Generator, size: int) -> np.ndarray:
@@ -101,3 +103,15 @@ def videos(seed: int, indices: Sequence[int], frames: int, size: int,
     out = np.stack([video(seed, i, frames, size) for i in indices]) if len(indices) else \
         np.zeros((0, frames, size, size, 3), np.uint8)
     return convert.to_grayscale(out) if grayscale else out
+
+
+def cached_videos(seed: int, indices: Sequence[int], frames: int, size: int,
+                  grayscale: bool = False, cache_dir: str | None = None) -> np.ndarray:
+    """`videos(...)`, loaded from the disk cache when the same videos were made before."""
+    with open(__file__, "rb") as f:
+        code = hashlib.sha256(f.read()).hexdigest()[:16]
+    digest = cache.key({"source": "procedural", "seed": int(seed), "indices": [int(i) for i in indices],
+                        "frames": frames, "size": size, "code": code})
+    arrays, _ = cache.cached(cache.path_for(cache_dir, "procedural", digest),
+                             lambda: {"videos": videos(seed, indices, frames, size)})
+    return convert.to_grayscale(arrays["videos"]) if grayscale else arrays["videos"]
