@@ -137,6 +137,10 @@ def test_weights_respected():
     d = jax.vmap(dist.init)(jax.random.split(jax.random.key(0), 300))
     counts = np.bincount(np.asarray(d.video), minlength=3)
     assert counts[0] == 0 and counts[2] > counts[1] > 50
+    # A single positive-weight video stays when switching (nothing else may be drawn).
+    single = playback.Distractor(_bank(V=3, F=2, size=4), weights=[0.0, 1.0, 0.0], switch_every=1)
+    d = single.advance(single.init(jax.random.key(0)), jax.random.key(1))
+    assert int(d.video) == 1 and int(d.steps) == 0
 
 
 def test_jit_vmap_nested_and_traced_level():

@@ -106,7 +106,9 @@ class Distractor:
         k_video, k_frame = jax.random.split(rng)
         logits = jnp.log(self.weights)
         if exclude is not None and self.num_videos > 1:
-            logits = jnp.where(jnp.arange(self.num_videos) == exclude, -jnp.inf, logits)
+            others = jnp.where(jnp.arange(self.num_videos) == exclude, -jnp.inf, logits)
+            # Keep the current video only if it is the one video with positive weight.
+            logits = jnp.where(jnp.any(jnp.isfinite(others)), others, logits)
         video = jax.random.categorical(k_video, logits).astype(jnp.int32)
         frame = jax.random.randint(k_frame, (), 0, self.num_frames, dtype=jnp.int32)
         return video, frame
