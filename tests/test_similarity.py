@@ -153,3 +153,17 @@ def test_state_features():
         similarity.state_features(qpos, exclude_qpos=(7,))
     with pytest.raises(ValueError, match="leading"):
         similarity.state_features(qpos, jnp.zeros((3, 4)))
+
+
+def test_chance_similarity_is_the_shuffled_mean():
+    rng = np.random.default_rng(6)
+    s = rng.normal(size=(10, 3)).astype(np.float32)
+    z = np.concatenate([2 * s, np.zeros((10, 2), np.float32)], 1)
+    key = jax.random.PRNGKey(0)
+    chance = float(similarity.chance_similarity(z, s, key, num_permutations=3))
+    perms = [np.asarray(jax.random.permutation(k, 10)) for k in jax.random.split(key, 3)]
+    want = np.mean([float(similarity.behavioural_similarity(z[p], s)) for p in perms])
+    assert chance == pytest.approx(want, rel=1e-5)
+    assert chance < 0.95 < float(similarity.behavioural_similarity(z, s))
+    with pytest.raises(ValueError, match="same number of points"):
+        similarity.chance_similarity(z[:9], s, key)

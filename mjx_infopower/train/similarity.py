@@ -57,6 +57,7 @@ while a noiseless tanh-of-linear embedding scores about 0.87: report chance leve
 """
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import jax
@@ -113,14 +114,8 @@ def similarity_from_distances(dist_z: jax.Array, dist_gt: jax.Array, c=None, rto
     return jnp.sum(jnp.where(upper, k_e, 0.0)) / num_edges
 
 
-def behavioural_similarity(latents: jax.Array, states: jax.Array, c=None, rtol: float = 1e-6) -> jax.Array:
-    """Paper's behavioural similarity (sec. 4.2, appendix) of latents [n, Z] and states [n, S] -> [].
-
-    Row i of both arrays belongs to the same time step. Higher is better, range [0, 1], 1 when
-    the two sets have proportional pairwise distances. `c=None`: ridge width = the larger rescaled
-    diameter (kernel never clips); a float c is a width in units of the shortest edge; c may be a
-    traced scalar. Pure jnp: jit / vmap over leading batch axes with `jax.vmap`. Cost O(n^2 (Z+S)).
-    """
+def _checked_points(latents, states, c) -> tuple[jax.Array, jax.Array]:
+    """float32 latents [n, Z] and states [n, S], or a ValueError naming what is wrong."""
     latents = jnp.asarray(latents)
     states = jnp.asarray(states)
     if latents.ndim != 2 or states.ndim != 2:
@@ -134,9 +129,51 @@ def behavioural_similarity(latents: jax.Array, states: jax.Array, c=None, rtol: 
         raise ValueError(f"need at least 2 points for a graph with an edge, got n={latents.shape[0]}")
     if isinstance(c, (int, float)) and not c > 0:
         raise ValueError(f"ridge width c must be > 0 (or None for the diameter), got {c}")
-    latents = latents.astype(jnp.float32)
-    states = states.astype(jnp.float32)
+    return latents.astype(jnp.float32), states.astype(jnp.float32)
+
+
+def behavioural_similarity(latents: jax.Array, states: jax.Array, c=None, rtol: float = 1e-6) -> jax.Array:
+    """Paper's behavioural similarity (sec. 4.2, appendix) of latents [n, Z] and states [n, S] -> [].
+
+    Row i of both arrays belongs to the same time step. Higher is better, range [0, 1], 1 when
+    the two sets have proportional pairwise distances. `c=None`: ridge width = the larger rescaled
+    diameter (kernel never clips); a float c is a width in units of the shortest edge; c may be a
+    traced scalar. Pure jnp: jit / vmap over leading batch axes with `jax.vmap`. Cost O(n^2 (Z+S)).
+    """
+    latents, states = _checked_points(latents, states, c)
+    return _similarity_jit(latents, states, c, rtol)
+
+
+def chance_similarity(latents: jax.Array, states: jax.Array, rng: jax.Array, c=None,
+                      num_permutations: int = 4, rtol: float = 1e-6) -> jax.Array:
+    """Chance level of `behavioural_similarity`: its mean over random re-orderings of the latents.
+
+    Shuffling keeps the latent graph's distance distribution and breaks only the correspondence
+    with the states, so `sim - chance` measures how much of `sim` comes from matching time steps.
+    `num_permutations` is static. Cost: that many extra metric evaluations (the state graph's
+    distances are shared).
+    """
+    latents, states = _checked_points(latents, states, c)
+    return _chance_jit(latents, states, rng, c, int(num_permutations), rtol)
+
+
+@functools.partial(jax.jit, static_argnums=(3,))
+def _similarity_jit(latents, states, c, rtol):
+    # One compiled program per shape also for eager callers (c=None is an empty pytree leaf).
     return similarity_from_distances(distance_matrix(latents), distance_matrix(states), c, rtol)
+
+
+@functools.partial(jax.jit, static_argnums=(4, 5))
+def _chance_jit(latents, states, rng, c, num_permutations, rtol):
+    n = latents.shape[0]
+    dist_z = distance_matrix(latents)
+    dist_gt = distance_matrix(states)
+
+    def one(key):
+        perm = jax.random.permutation(key, n)
+        return similarity_from_distances(dist_z[perm][:, perm], dist_gt, c, rtol)
+
+    return jnp.mean(jax.vmap(one)(jax.random.split(rng, num_permutations)))
 
 
 def state_features(qpos: jax.Array, qvel: jax.Array | None = None,
