@@ -33,6 +33,10 @@ def test_logger_writes_strict_jsonl_and_tensorboard(tmp_path):
     assert [s for s, _ in tb["loss/kl/seed0"]] == [1000, 2000]
     assert np.isnan(tb["sim/seed0"][0][1])  # NaN stays visible in TensorBoard
     assert not any(t.startswith(("task", "per_env", "ok", "seed/", "env_steps")) for t in tb), sorted(tb)
+    with logs.RunLogger(str(tmp_path), purge_step=2001) as logger:  # a resume within the same second
+        logger.write({"seed": 1, "env_steps": 3000, "eval/return": -1.0})
+    tb = logs.read_tensorboard_scalars(str(tmp_path))  # both event files kept (purge is TB's job)
+    assert [s for s, _ in tb["eval/return/seed1"]] == [1000, 2000, 3000]
 
 
 def test_logger_rejects_bad_records(tmp_path):

@@ -14,6 +14,7 @@ import math
 import numbers
 import os
 import tempfile
+import time
 from typing import Any
 
 import numpy as np
@@ -64,8 +65,10 @@ class RunLogger:
         if tensorboard:
             from tensorboardX import SummaryWriter  # imported here: it pulls in protobuf
 
+            # A unique suffix: the default name (time in seconds + host) of a writer reopened
+            # within the same second (a quick resume) would overwrite the earlier file.
             self._tb = SummaryWriter(os.path.join(logdir, TENSORBOARD_DIR), purge_step=purge_step,
-                                     flush_secs=30)
+                                     flush_secs=30, filename_suffix=f".{os.getpid()}.{time.time_ns()}")
 
     def write(self, record: dict) -> dict:
         """Appends one record (flushed at once); returns the JSON-ready copy that was written."""
