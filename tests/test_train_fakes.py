@@ -21,13 +21,12 @@ class FakeState:
 class FakeEnv:
   """A point mass on a line drawn as a bright column; reward = closeness to the centre."""
 
-  def __init__(self, image_size=8, episode_length=6, action_size=2, level_offset=True):
+  def __init__(self, image_size=8, episode_length=6, action_size=2):
     self.image_size = image_size
     self.episode_length = episode_length
     self.action_size = action_size
     self.mj_model = None
     self.camera = 0
-    self._level_offset = level_offset
 
   def _obs(self, data, level):
     cols = jnp.arange(self.image_size)
@@ -36,17 +35,13 @@ class FakeEnv:
     img = jnp.broadcast_to(col[None, :, None], (self.image_size, self.image_size, 3))
     return (img * (level / 3.0)).astype(jnp.uint8)
 
-  def reset(self, rng):
+  def reset(self, rng, level=None):
     data = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
-    level = jnp.asarray(3, jnp.int32)
+    level = jnp.asarray(3 if level is None else level, jnp.int32)
     info = {"qpos": data[:1], "qvel": data[1:], "first": jnp.asarray(True), "level": level,
             "steps": jnp.zeros((), jnp.int32)}
     return FakeState(data=data, obs=self._obs(data, level), reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics={}, info=info)
-
-  def with_level(self, state, level):
-    info = {**state.info, "level": jnp.asarray(level, jnp.int32)}
-    return state.replace(info=info, obs=self._obs(state.data, info["level"]))
 
   def step(self, state, action):
     assert action.shape == (self.action_size,), action.shape
@@ -67,7 +62,8 @@ class FakeTrainState:
   params: dict
   opt_state: optax.OptState
   lam: jax.Array
-  hparams: dict
+  emp_weight: jax.Array
+  c0: jax.Array
 
 
 class FakeAgent:
@@ -84,9 +80,8 @@ class FakeAgent:
     params = {"enc": 0.1 * jax.random.normal(k1, (n, self.latent)),
               "rew": 0.1 * jax.random.normal(k2, (self.latent + self.action_size,)),
               "pi": 0.1 * jax.random.normal(k3, (self.latent, self.action_size))}
-    hparams = {"empowerment_weight": jnp.asarray(1.0), "c0": jnp.asarray(1000.0)}
     return FakeTrainState(params=params, opt_state=self.opt.init(params), lam=jnp.asarray(1.0),
-                          hparams=hparams)
+                          emp_weight=jnp.asarray(1.0), c0=jnp.asarray(1000.0))
 
   def _embed(self, params, obs):
     x = obs.astype(jnp.float32) / 255.0 - 0.5
@@ -101,13 +96,13 @@ class FakeAgent:
       z = self._embed(params, batch["obs"])
       pred = jnp.concatenate([z, batch["action"]], -1) @ params["rew"]
       mask = 1.0 - batch["first"].astype(jnp.float32)
-      return jnp.mean(mask * (pred - batch["reward"]) ** 2) * ts.hparams["empowerment_weight"]
+      return jnp.mean(mask * (pred - batch["reward"]) ** 2) * ts.emp_weight
 
     loss, grads = jax.value_and_grad(loss_fn)(ts.params)
     updates, opt_state = self.opt.update(grads, ts.opt_state, ts.params)
     params = optax.apply_updates(ts.params, updates)
     noise = 1e-3 * jax.random.normal(rng, ())
-    lam = ts.lam + 1e-4 * (loss - ts.hparams["c0"] * 1e-4) + noise
+    lam = ts.lam + 1e-4 * (loss - ts.c0 * 1e-4) + noise
     return ts.replace(params=params, opt_state=opt_state, lam=lam), {"loss/model": loss, "dual/lambda": lam}
 
   def init_carry(self):

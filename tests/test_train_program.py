@@ -33,7 +33,7 @@ def test_vmapped_seeds_equal_separate_runs():
   state = init_v(keys, hp)
   assert state.replay.obs.shape[0] == 2 and state.replay.obs.dtype == jnp.uint8
   np.testing.assert_array_equal(state.level, [3, 1])
-  np.testing.assert_allclose(state.agent.hparams["c0"], [1000.0, 10.0])
+  np.testing.assert_allclose(state.agent.c0, [1000.0, 10.0])
   # prefill: 2 episodes of 7 frames each per seed, first flags on the episode starts
   assert int(state.replay.written[0]) == 14 and int(state.env_steps[0]) == 2 * 6 * 2
   np.testing.assert_array_equal(np.asarray(state.replay.first[0, :14]), np.arange(14) % 7 == 0)

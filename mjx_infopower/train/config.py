@@ -13,6 +13,8 @@ import json
 import math
 from typing import Any
 
+from mjx_infopower.agents import config as agents_config
+
 # Hyperparameters that may take one value per seed (vmapped alongside seeds): a dotted name goes
 # to the agent's TrainState (see program.apply_hparams); "level" goes to the env's distractor state.
 PER_SEED_KEYS = ("empowerment_weight", "c0", "level")
@@ -148,9 +150,8 @@ class TrainConfig:
 RESUMABLE_FIELDS = ("env_steps", "checkpoint_every", "video", "memory_limit_gb", "distributed",
                     "coordinator_address", "num_processes", "process_id")
 
-# Tiny agent networks for the debug preset (keys of agents.AgentConfig; unknown keys are an error
-# there, so keep this in step with agents/).
-_TINY_AGENT: dict = {}
+# Tiny agent networks for the debug preset (fields of agents.AgentConfig).
+_TINY_AGENT: dict = dict(agents_config.DEBUG_OVERRIDES)
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The paper's settings (also the dataclass defaults), spelled out.

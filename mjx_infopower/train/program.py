@@ -43,20 +43,19 @@ class RunState:
   level: jax.Array            # int32 []: distractor level of this seed (traced, see set_level)
 
 
-def apply_hparams(agent_state, hparams: dict[str, jax.Array]):
-  """Sets per-seed traced hyperparameters (empowerment weight, c0) in the agent's TrainState.
+# config.per_seed names -> TrainState field names of the agent (docs/INTERFACES.md: traced leaves)
+HPARAM_FIELDS = {"empowerment_weight": "emp_weight", "c0": "c0"}
 
-  They live either in a `hparams` dict field of the TrainState or as fields of that name.
-  """
+
+def apply_hparams(agent_state, hparams: dict[str, jax.Array]):
+  """Sets per-seed traced hyperparameters (empowerment weight, c0) in the agent's TrainState."""
   for key, value in hparams.items():
-    hp = getattr(agent_state, "hparams", None)
-    if isinstance(hp, dict) and key in hp:
-      agent_state = agent_state.replace(hparams={**hp, key: jnp.asarray(value, jnp.asarray(hp[key]).dtype)})
-    elif hasattr(agent_state, key):
-      old = getattr(agent_state, key)
-      agent_state = agent_state.replace(**{key: jnp.asarray(value, jnp.asarray(old).dtype)})
-    else:
-      raise ValueError(f"per-seed hyperparameter {key!r} is not a traced leaf of this agent's TrainState")
+    field = HPARAM_FIELDS.get(key, key)
+    if not hasattr(agent_state, field):
+      raise ValueError(f"per-seed hyperparameter {key!r} is not a traced leaf of this agent's "
+                       f"TrainState (no field {field!r})")
+    old = jnp.asarray(getattr(agent_state, field))
+    agent_state = agent_state.replace(**{field: jnp.asarray(value, old.dtype).reshape(old.shape)})
   return agent_state
 
 

@@ -13,16 +13,6 @@ import jax
 import jax.numpy as jnp
 
 
-def set_level(env, env_state, level):
-  """Puts the traced distractor `level` into a freshly reset env state (if the env has distractors).
-
-  The env exposes where its distractor state lives via `env.with_level(state, level)`; envs
-  without distractors (or without that hook) are returned unchanged.
-  """
-  hook = getattr(env, "with_level", None)
-  return env_state if hook is None else hook(env_state, level)
-
-
 def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
   """One episode: reset, then `n_steps` env steps with `act_fn(carry, obs, prev_action, first, key)`.
 
@@ -30,7 +20,7 @@ def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
   action and reward), plus `qpos` / `qvel` after each frame (for the similarity metric) and `done`.
   """
   k_reset, k_run = jax.random.split(rng)
-  s0 = set_level(env, env.reset(k_reset), level)
+  s0 = env.reset(k_reset, level=level)          # level: traced distractor level (ignored without one)
   a0 = jnp.zeros((env.action_size,), jnp.float32)
 
   def frame(s, action):

@@ -1,0 +1,106 @@
+"""Checkpoints of the whole vmapped RunState with orbax, and the checks that make --resume exact.
+
+Layout: `<logdir>/checkpoints/iter_<NNNNNNNN>/state` (orbax, written to a temporary directory and
+renamed when complete) and `.../meta.json` (iteration, env steps, resolved config), written last
+and atomically, so a checkpoint without `meta.json` (killed mid-save) is ignored. The newest
+`KEEP` checkpoints are kept. Restoring checks the config first (every field but
+`config.RESUMABLE_FIELDS` must match) and wraps any orbax failure in `CheckpointError`; the caller
+restores before touching the run directory, so a bad checkpoint overwrites nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import shutil
+
+import jax
+import orbax.checkpoint as ocp
+
+from mjx_infopower.train import config as config_lib
+
+DIR = "checkpoints"
+KEEP = 2
+_NAME = re.compile(r"^iter_(\d{8})$")
+
+
+class CheckpointError(RuntimeError):
+  """A checkpoint that cannot be resumed from (corrupt, incomplete or made by another config)."""
+
+
+def _dir(logdir: str) -> str:
+  return os.path.join(os.path.abspath(logdir), DIR)
+
+
+def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.TrainConfig) -> str:
+  """Writes state + meta for `iteration`; blocks until complete; prunes old ones. Returns the path."""
+  path = os.path.join(_dir(logdir), f"iter_{iteration:08d}")
+  if os.path.exists(path):  # a re-save of the same iteration (e.g. on exit right after a periodic save)
+    return path
+  ckptr = ocp.StandardCheckpointer()
+  ckptr.save(os.path.join(path, "state"), state)
+  ckptr.wait_until_finished()
+  ckptr.close()
+  if jax.process_index() == 0:
+    meta = {"iteration": iteration, "env_steps": env_steps, "config": dataclasses.asdict(cfg)}
+    tmp = os.path.join(path, "meta.json.tmp")
+    with open(tmp, "w") as f:
+      json.dump(meta, f, indent=1, sort_keys=True)
+    os.replace(tmp, os.path.join(path, "meta.json"))
+    for old in complete(logdir)[:-KEEP]:
+      shutil.rmtree(old, ignore_errors=True)
+  return path
+
+
+def complete(logdir: str) -> list[str]:
+  """Paths of complete checkpoints (meta.json present), oldest first."""
+  root = _dir(logdir)
+  if not os.path.isdir(root):
+    return []
+  names = sorted(n for n in os.listdir(root) if _NAME.match(n))
+  return [os.path.join(root, n) for n in names if os.path.exists(os.path.join(root, n, "meta.json"))]
+
+
+def latest(logdir: str) -> tuple[str, dict]:
+  """(path, meta) of the newest complete checkpoint; CheckpointError if there is none or it is bad."""
+  paths = complete(logdir)
+  if not paths:
+    raise CheckpointError(f"--resume: no complete checkpoint under {_dir(logdir)}")
+  path = paths[-1]
+  try:
+    with open(os.path.join(path, "meta.json")) as f:
+      meta = json.load(f)
+    int(meta["iteration"]), int(meta["env_steps"]), dict(meta["config"])
+  except (OSError, ValueError, KeyError, TypeError) as e:
+    raise CheckpointError(f"checkpoint {path} has a corrupt meta.json: {e!r}") from e
+  return path, meta
+
+
+def check_config(meta: dict, cfg: config_lib.TrainConfig, path: str) -> None:
+  """CheckpointError listing the fields where `cfg` differs from the checkpointed run's config."""
+  saved = meta["config"]
+  now = json.loads(json.dumps(dataclasses.asdict(cfg)))  # same JSON normalisation as the saved one
+  diff = sorted(k for k in set(saved) | set(now)
+                if k not in config_lib.RESUMABLE_FIELDS and saved.get(k) != now.get(k))
+  if diff:
+    detail = ", ".join(f"{k}: checkpoint {saved.get(k)!r} vs now {now.get(k)!r}" for k in diff)
+    raise CheckpointError(f"checkpoint {path} is incompatible with this config ({detail})")
+
+
+def restore(path: str, abstract_state):
+  """The state saved at `path`, laid out like `abstract_state` (ShapeDtypeStructs with shardings)."""
+  ckptr = ocp.StandardCheckpointer()
+  try:
+    state = ckptr.restore(os.path.join(path, "state"), abstract_state)
+  except Exception as e:  # orbax/tensorstore raise many types for truncated or foreign files
+    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible with this program "
+                          f"(restore failed: {type(e).__name__}: {str(e)[:500]})") from e
+  finally:
+    ckptr.close()
+  got = jax.tree.structure(state)
+  want = jax.tree.structure(abstract_state)
+  if got != want:
+    raise CheckpointError(f"checkpoint {path} holds a different state structure than this program")
+  return state

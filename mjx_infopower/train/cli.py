@@ -1,0 +1,103 @@
+"""`mjx-infopower train`: flags generated from `config.TrainConfig` (one source of truth).
+
+Every dataclass field becomes `--field-name` (bools get `--x / --no-x`; dict fields take repeated
+`KEY=VALUE`). Flags left out keep the preset's value, or the dataclass default (the paper's
+setting) without `--preset`. Example:
+
+  mjx-infopower train --task walker-walk --variant infopower-nwj --distractor natural --seeds 8 \\
+      --env-steps 1000000 --logdir runs/x
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import typing
+
+from mjx_infopower.train import checkpoint
+from mjx_infopower.train import config as config_lib
+
+_DICT_PARSERS = {
+    # field -> (metavar, parser of the VALUE part)
+    "agent": ("KEY=VALUE", lambda v: _json_or_str(v)),
+    "per_seed": ("KEY=V1,V2,...", lambda v: [_json_or_str(x) for x in v.split(",")]),
+}
+
+
+def _json_or_str(v: str):
+  try:
+    return json.loads(v)
+  except json.JSONDecodeError:
+    return v
+
+
+def _flag(name: str) -> str:
+  return "--" + name.replace("_", "-")
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
+  """One flag per TrainConfig field, default None (= keep the preset's / dataclass's value)."""
+  hints = typing.get_type_hints(config_lib.TrainConfig)
+  defaults = config_lib.TrainConfig()
+  for f in dataclasses.fields(config_lib.TrainConfig):
+    if f.name in skip:
+      continue
+    tp = hints[f.name]
+    help_text = f"{f.metadata.get('help', '')} (default {getattr(defaults, f.name)!r})"
+    if tp is bool:
+      parser.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, default=None, help=help_text)
+    elif tp is dict:
+      metavar, _ = _DICT_PARSERS[f.name]
+      parser.add_argument(_flag(f.name), action="append", default=None, metavar=metavar, help=help_text)
+    else:
+      parser.add_argument(_flag(f.name), type=tp, default=None, help=help_text)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+  parser.add_argument("--preset", choices=sorted(config_lib.PRESETS), default=None,
+                      help="named config; flags given explicitly override it")
+  parser.add_argument("--logdir", required=True, help="run directory (refused if it exists, unless --resume)")
+  parser.add_argument("--resume", action="store_true", help="continue the run in --logdir from its newest checkpoint")
+  parser.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+  add_config_arguments(parser)
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict:
+  """The config fields given on the command line, parsed."""
+  out = {}
+  for f in dataclasses.fields(config_lib.TrainConfig):
+    value = getattr(args, f.name, None)
+    if value is None:
+      continue
+    if f.name in _DICT_PARSERS:
+      _, parse = _DICT_PARSERS[f.name]
+      d = {}
+      for item in value:
+        if "=" not in item:
+          raise ValueError(f"{_flag(f.name)} expects {_DICT_PARSERS[f.name][0]}, got {item!r}")
+        k, v = item.split("=", 1)
+        d[k] = parse(v)
+      value = d
+    out[f.name] = value
+  return out
+
+
+def config_from_args(args: argparse.Namespace) -> config_lib.TrainConfig:
+  return config_lib.load(args.preset, **overrides_from_args(args))
+
+
+def main(args: argparse.Namespace) -> int:
+  from mjx_infopower.train import loop  # heavy imports only when running
+
+  try:
+    cfg = config_from_args(args)
+    if args.print_config:
+      print(cfg.to_json())
+      return 0
+    loop.run(cfg, args.logdir, resume=args.resume)
+  except (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError) as e:
+    print(f"mjx-infopower train: error: {e}", file=sys.stderr)
+    return 2
+  return 0

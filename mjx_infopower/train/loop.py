@@ -1,0 +1,249 @@
+"""The thin host loop: builds the program, then only logs, evaluates, checkpoints and shows progress.
+
+`run(cfg, logdir, resume=False)`:
+1. refuses an existing non-empty logdir unless `resume`; on resume loads the newest complete
+   checkpoint (config checked, restore done) *before* writing anything, then truncates
+   metrics.jsonl (and TensorBoard, via purge_step) back to the checkpoint;
+2. estimates device memory and refuses a seeds x capacity that cannot fit (memory.py);
+3. runs `iteration_fn` vmapped over seeds and sharded over devices (sharding.py), evaluating every
+   `eval_every` env steps (and before the first iteration), writing one metrics record per seed
+   per iteration, an mp4 of seed 0's eval episode and the learning-curve PNG;
+4. checkpoints every `checkpoint_every` iterations and on exit; Ctrl-C / SIGTERM finish the
+   current iteration, checkpoint and return (a second Ctrl-C aborts at once).
+Metrics that measure wall-clock (`fps`, `time/...`) are the only ones that differ between an
+uninterrupted run and a killed-and-resumed one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+
+from mjx_infopower.train import checkpoint
+from mjx_infopower.train import config as config_lib
+from mjx_infopower.train import logs
+from mjx_infopower.train import memory
+from mjx_infopower.train import plots
+from mjx_infopower.train import program
+from mjx_infopower.train import progress
+from mjx_infopower.train import sharding
+
+TIMING_KEYS = ("fps", "updates_per_s", "time/iteration_s")
+
+
+def make_env(cfg: config_lib.TrainConfig, split: str):
+  """The env of the config (train split for collection, test split for evaluation)."""
+  from mjx_infopower import envs
+  return envs.make(cfg.task, image_size=cfg.image_size, action_repeat=cfg.action_repeat,
+                   distractor=None if cfg.distractor == "none" else cfg.distractor,
+                   video_dir=cfg.video_dir or None, level=cfg.level, grayscale=cfg.grayscale,
+                   split=split)
+
+
+def make_agent(cfg: config_lib.TrainConfig, env):
+  from mjx_infopower import agents
+  return agents.make(cfg.variant, obs_shape=(cfg.image_size, cfg.image_size, 3),
+                     action_size=env.action_size, **cfg.agent)
+
+
+class _StopFlag:
+  """SIGINT / SIGTERM set a flag the loop checks between iterations; a second SIGINT aborts."""
+
+  def __init__(self):
+    self.stop = False
+    self._old = {}
+
+  def __enter__(self):
+    for sig in (signal.SIGINT, signal.SIGTERM):
+      try:
+        self._old[sig] = signal.signal(sig, self._handle)
+      except ValueError:  # not the main thread: leave signals alone
+        pass
+    return self
+
+  def _handle(self, signum, frame):
+    if self.stop and signum == signal.SIGINT:
+      raise KeyboardInterrupt
+    self.stop = True
+    print(f"\n[train] signal {signum}: finishing this iteration, then checkpointing (Ctrl-C again aborts)", flush=True)
+
+  def __exit__(self, *exc):
+    for sig, old in self._old.items():
+      signal.signal(sig, old)
+
+
+def _prepare_logdir(logdir: str, resume: bool) -> None:
+  if resume:
+    if not os.path.isdir(logdir):
+      raise FileNotFoundError(f"--resume: logdir {logdir} does not exist")
+    return
+  if os.path.isdir(logdir) and os.listdir(logdir):
+    raise FileExistsError(f"logdir {logdir} already exists and is not empty; pass --resume to "
+                          "continue that run, or choose another --logdir (nothing was overwritten)")
+
+
+def _fmt_time(s: float) -> str:
+  s = int(max(s, 0))
+  return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
+def _records(cfg, env_steps, iteration, metrics: dict, extra: dict) -> list[dict]:
+  """One JSON record per seed from host arrays with a leading seed axis."""
+  out = []
+  for i in range(cfg.seeds):
+    rec = {"seed": cfg.seed + i, "env_steps": int(env_steps[i]), "iteration": int(iteration),
+           "task": cfg.task, "variant": cfg.variant, "distractor": cfg.distractor}
+    if cfg.per_seed:
+      rec.update({f"hp/{k}": v[i] for k, v in cfg.per_seed.items()})
+    rec.update({k: float(v[i]) for k, v in metrics.items()})
+    rec.update(extra)
+    out.append(rec)
+  return out
+
+
+def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
+        env_factory: Callable = make_env, agent_factory: Callable = make_agent) -> dict:
+  """Trains `cfg.seeds` seeds as one program; returns the summary (also in summary.json)."""
+  cfg.check()
+  sharding.maybe_initialize_distributed(cfg)
+  main = jax.process_index() == 0
+  _prepare_logdir(logdir, resume)
+
+  env = env_factory(cfg, "train")
+  eval_env = env_factory(cfg, "test")
+  agent = agent_factory(cfg, env)
+  init_fn, iteration_fn, eval_fn = program.make_train(cfg, env, eval_env, agent)
+  L = env.episode_length
+  n_iter = cfg.num_iterations(L)
+  eval_period = cfg.eval_period(L)
+
+  mesh = sharding.make_mesh(cfg.seeds)
+  n_dev = mesh.devices.size
+  est = memory.estimate(cfg, init_fn, cfg.episode_len(L), n_dev)
+  limit, source = memory.device_limit_bytes(cfg)
+  memory.check(cfg, est, limit, source, n_dev)
+
+  init_v = sharding.jit_seeds(init_fn, mesh)
+  iter_v = sharding.jit_seeds(iteration_fn, mesh, donate=True)
+  eval_v = sharding.jit_seeds(eval_fn, mesh)
+  sh = sharding.seed_sharding(mesh)
+  keys = sharding.put(program.seed_keys(cfg), sh)
+  hp = sharding.put(program.per_seed_hparams(cfg), sh)
+
+  purge = None
+  if resume:
+    path, meta = checkpoint.latest(logdir)
+    checkpoint.check_config(meta, cfg, path)
+    abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh),
+                            jax.eval_shape(init_v, keys, hp))
+    state = checkpoint.restore(path, abstract)
+    start = int(meta["iteration"])
+    purge = int(meta["env_steps"]) + 1
+    if main:
+      kept = logs.truncate_metrics(os.path.join(logdir, logs.METRICS_FILE), int(meta["env_steps"]))
+      print(f"[train] resumed {path} (iteration {start}, {meta['env_steps']} env steps; "
+            f"{kept} metrics records kept)", flush=True)
+  else:
+    os.makedirs(logdir, exist_ok=True)
+    if main:
+      with open(os.path.join(logdir, "config.json"), "w") as f:
+        f.write(cfg.to_json())
+    t0 = time.time()
+    state = init_v(keys, hp)
+    jax.block_until_ready(state)
+    start = 0
+    if main:
+      print(f"[train] {cfg.task} / {cfg.variant} / distractor {cfg.distractor}: {cfg.seeds} seeds on "
+            f"{n_dev} {jax.devices()[0].platform} device(s), {n_iter} iterations; prefill + compile "
+            f"{time.time() - t0:.1f}s; memory estimate {est.per_device / memory.GiB:.2f} GiB/device "
+            f"of {limit / memory.GiB:.1f} ({source})", flush=True)
+
+  logger = logs.RunLogger(logdir, purge_step=purge) if main else None
+  steps_per_iter = cfg.env_steps_per_iteration(L) * cfg.seeds
+  last = {"train/return": float("nan"), "eval/return": float("nan"), "sim": float("nan")}
+  durations = []
+  it = start
+  bar = progress.Progress(cfg.env_steps, label=f"[train x{cfg.seeds} seeds; per-seed rates]") if main else None
+  try:
+    with _StopFlag() as flag:
+      if start == 0:
+        ev = _evaluate(cfg, eval_v, state, logdir, main)
+        last.update({k: float(np.mean(v)) for k, v in ev.items()})
+        host = sharding.to_host({"env_steps": state.env_steps})
+        for rec in _records(cfg, host["env_steps"], 0, ev, {}):
+          logger and logger.write(rec)
+      while it < n_iter and not flag.stop:
+        t0 = time.time()
+        state, m = iter_v(state)
+        m = sharding.to_host(m)
+        host = sharding.to_host({"env_steps": state.env_steps})
+        dt = time.time() - t0
+        it += 1
+        if it > start + 1 or n_iter - start == 1:
+          durations.append(dt)
+        timing = {"fps": steps_per_iter / dt, "updates_per_s": cfg.updates_per_iter * cfg.seeds / dt,
+                  "time/iteration_s": dt}
+        if it % eval_period == 0 or it == n_iter:
+          ev = _evaluate(cfg, eval_v, state, logdir, main)
+          m.update(ev)
+          last.update({k: float(np.mean(v)) for k, v in ev.items()})
+        last["train/return"] = float(np.mean(m["train/return"]))
+        for rec in _records(cfg, host["env_steps"], it, m, timing):
+          logger and logger.write(rec)
+        if bar is not None:
+          bar.update(int(host["env_steps"][0]), it * cfg.updates_per_iter,
+                     {"train/return": last["train/return"], "eval/return": last["eval/return"],
+                      "sim": last["sim"]}, force=True)
+        if it % cfg.checkpoint_every == 0:
+          checkpoint.save(logdir, state, it, int(host["env_steps"][0]), cfg)
+    # normal end or a stop signal: the state matches the last logged iteration
+    checkpoint.save(logdir, state, it, int(sharding.to_host(state.env_steps)[0]), cfg)
+  finally:
+    if bar is not None:
+      bar.close()
+    if logger is not None:
+      logger.close()
+  summary = _summarise(cfg, logdir, it, n_iter, last, durations) if main else {}
+  return summary
+
+
+def _evaluate(cfg, eval_v, state, logdir: str, main: bool) -> dict:
+  """Runs eval on all seeds; writes seed 0's mp4 and refreshes the curve PNG; returns scalars."""
+  ev = sharding.to_host(eval_v(state))
+  frames = ev.pop("frames")
+  if main and cfg.video:
+    steps = int(sharding.to_host(state.env_steps)[0])
+    os.makedirs(os.path.join(logdir, "videos"), exist_ok=True)
+    logs.write_video(os.path.join(logdir, "videos", f"eval_{steps:08d}.mp4"), frames[0], fps=25)
+  return ev
+
+
+def _summarise(cfg, logdir, it, n_iter, last, durations) -> dict:
+  """summary.json, the learning-curve PNG and a console summary."""
+  records = logs.read_metrics(logdir)
+  evals = [r for r in records if r.get("eval/return") is not None]
+  final_iter = max((r["iteration"] for r in evals), default=0)
+  final = [r for r in evals if r["iteration"] == final_iter]
+  summary = {
+      "task": cfg.task, "variant": cfg.variant, "distractor": cfg.distractor, "seeds": cfg.seeds,
+      "iterations_done": it, "iterations_total": n_iter, "finished": it >= n_iter,
+      "env_steps": max((r["env_steps"] for r in records), default=0),
+      "eval/return": [r["eval/return"] for r in final], "sim": [r.get("sim") for r in final],
+      "eval/return_mean": float(np.mean([r["eval/return"] for r in final])) if final else None,
+      "train/return_last": last["train/return"],
+      "seconds_per_iteration": float(np.mean(durations)) if durations else None,
+  }
+  with open(os.path.join(logdir, "summary.json"), "w") as f:
+    json.dump(summary, f, indent=1)
+  plots.learning_curves([logdir], os.path.join(logdir, "curves.png"), y=["eval/return", "sim"],
+                        title=f"{cfg.task} / {cfg.distractor}")
+  print(plots.summary(records), flush=True)
+  print(f"[train] done {it}/{n_iter} iterations; run dir {logdir} (metrics.jsonl, curves.png, "
+        f"videos/, checkpoints/, summary.json)", flush=True)
+  return summary

@@ -1,0 +1,74 @@
+"""Seeds spread over devices and hosts: a 1-D `jax.sharding.Mesh` over a "seed" axis.
+
+Every leaf of the vmapped `RunState` (and of the per-seed inputs and outputs) has the seed axis
+first, so one `NamedSharding(mesh, P("seed"))` places seed i on device i // (seeds / devices);
+XLA then partitions the vmapped program along that axis with no cross-device communication (seeds
+are independent). Over several hosts, `jax.distributed.initialize` makes `jax.devices()` global and
+the same mesh spans all hosts (multi-controller JAX: every process runs this same program).
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+AXIS = "seed"
+
+
+def maybe_initialize_distributed(cfg) -> None:
+  """Calls `jax.distributed.initialize` when `cfg.distributed` (arguments left out auto-detect)."""
+  if not cfg.distributed:
+    return
+  kwargs = {}
+  if cfg.coordinator_address:
+    kwargs["coordinator_address"] = cfg.coordinator_address
+  if cfg.num_processes:
+    kwargs["num_processes"] = cfg.num_processes
+  if cfg.process_id >= 0:
+    kwargs["process_id"] = cfg.process_id
+  jax.distributed.initialize(**kwargs)
+
+
+def make_mesh(num_seeds: int, devices=None) -> Mesh:
+  """Mesh over the most devices that divide `num_seeds` evenly (all of them when they do).
+
+  With several processes every device must be used (each host runs its share), so there the seed
+  count must be a multiple of the global device count.
+  """
+  devices = list(jax.devices() if devices is None else devices)
+  n = len(devices)
+  if jax.process_count() > 1 and num_seeds % n:
+    raise ValueError(f"{num_seeds} seeds do not divide evenly over the {n} devices of "
+                     f"{jax.process_count()} processes; use a multiple of {n}")
+  while num_seeds % n:
+    n -= 1
+  return Mesh(np.asarray(devices[:n]), (AXIS,))
+
+
+def seed_sharding(mesh: Mesh) -> NamedSharding:
+  """Leading (seed) axis split over the mesh, everything else replicated within a device."""
+  return NamedSharding(mesh, PartitionSpec(AXIS))
+
+
+def put(tree, sharding: NamedSharding):
+  """Host arrays (the same on every process) -> global arrays sharded on their leading axis."""
+  def one(x):
+    x = np.asarray(x)
+    return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+  return jax.tree.map(one, tree)
+
+
+def to_host(tree):
+  """Global (possibly multi-host) arrays -> numpy on every process."""
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils  # stable helper; only needed across hosts
+    return multihost_utils.process_allgather(tree, tiled=True)
+  return jax.tree.map(np.asarray, tree)
+
+
+def jit_seeds(fn, mesh: Mesh, donate: bool = False):
+  """`jax.jit(jax.vmap(fn))` with every input and output sharded over seeds."""
+  sh = seed_sharding(mesh)
+  return jax.jit(jax.vmap(fn), in_shardings=sh, out_shardings=sh,
+                 donate_argnums=(0,) if donate else ())
