@@ -404,3 +404,20 @@ def test_natural_mixes_agent_videos_one_in_three(tmp_path):
                             test_fraction=0.0, split="all", cache_dir=str(tmp_path),
                             agent_env=_FakeEnv(16))
     assert only.videos.shape == (2, 3, 16, 16, 3) and only.kind == "shifted-agent"
+
+
+@pytest.mark.slow
+def test_agent_videos_with_real_env(tmp_path):
+    """Recordings of the real cartpole through envs.make + our renderer (compiles: ~1 min CPU)."""
+    from mjx_infopower import envs
+    from mjx_infopower.distractors import agent
+
+    vids, names = agent.load("cartpole-balance", size=16, frames=3, num_videos=2, split="all",
+                             cache_dir=str(tmp_path))
+    assert vids.shape == (2, 3, 16, 16, 3) and vids.std() > 5
+    env = envs.make("cartpole-balance", image_size=16, distractor=None)
+    k_reset = jax.random.split(jax.random.fold_in(jax.random.key(0), 1))[0]
+    np.testing.assert_array_equal(vids[1, 0], jax.jit(lambda k: env.render(env.reset(k))["rgb"])(k_reset))
+    again, _ = agent.load("cartpole-balance", size=16, frames=3, num_videos=2, split="all",
+                          cache_dir=str(tmp_path))  # cache hit: no recompilation
+    np.testing.assert_array_equal(vids, again)
