@@ -1,0 +1,116 @@
+"""The host loop on the fake env/agent: existing logdir refused, memory estimate refuses an oversize
+run, SIGKILL after a checkpoint + --resume gives the same metrics.jsonl as an uninterrupted run
+(subprocesses), corrupt / incompatible checkpoints give a clear error and overwrite nothing."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from mjx_infopower.train import checkpoint
+from mjx_infopower.train import config
+from mjx_infopower.train import loop
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = dict(image_size=8, env_steps=84, prefill_episodes=2, updates_per_iter=2, batch_size=2,
+             seq_len=4, eval_every=24, sim_points=5, seeds=2, checkpoint_every=2, episode_steps=0)
+
+
+def _factories():
+  from tests.test_train_fakes import FakeAgent, FakeEnv
+  return dict(env_factory=lambda cfg, split: FakeEnv(), agent_factory=lambda cfg, env: FakeAgent())
+
+
+def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) -> None:
+  """Subprocess entry: a fake-env run; SIGKILLs itself once the record of that iteration is written."""
+  from mjx_infopower.train import logs
+  if kill_after_iteration > 0:
+    write = logs.RunLogger.write
+
+    def write_then_maybe_die(self, record):
+      out = write(self, record)
+      if record.get("iteration") == kill_after_iteration and record.get("seed") == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+      return out
+
+    logs.RunLogger.write = write_then_maybe_die
+  cfg = config.load("debug", **{**SMALL, **json.loads(overrides)})
+  loop.run(cfg, logdir, resume=resume, **_factories())
+
+
+def _run(logdir, resume=False, kill=0, **overrides):
+  code = ("import sys; from tests.test_train_run import drive; "
+          "drive(sys.argv[1], sys.argv[2] == '1', int(sys.argv[3]), sys.argv[4])")
+  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu",
+         "JAX_COMPILATION_CACHE_DIR": os.path.join(ROOT, ".cache", "jax")}
+  return subprocess.run([sys.executable, "-c", code, logdir, "1" if resume else "0", str(kill),
+                         json.dumps(overrides)], cwd=ROOT, env=env, capture_output=True, text=True,
+                        timeout=600)
+
+
+def _metrics(logdir):
+  with open(os.path.join(logdir, "metrics.jsonl")) as f:
+    recs = [json.loads(line) for line in f]
+  return [{k: v for k, v in r.items() if k not in loop.TIMING_KEYS} for r in recs]
+
+
+def test_existing_logdir_is_refused(tmp_path):
+  (tmp_path / "metrics.jsonl").write_text("precious\n")
+  cfg = config.load("debug", **SMALL)
+  with pytest.raises(FileExistsError, match="--resume"):
+    loop.run(cfg, str(tmp_path), **_factories())
+  assert (tmp_path / "metrics.jsonl").read_text() == "precious\n"
+
+
+def test_memory_estimate_refuses_oversize_run(tmp_path):
+  cfg = config.load("debug", **{**SMALL, "replay_capacity": 200_000, "memory_limit_gb": 0.05})
+  with pytest.raises(MemoryError) as e:
+    loop.run(cfg, str(tmp_path / "run"), **_factories())
+  msg = str(e.value)
+  assert "exceeds 90% of the 0.05 GiB limit (--memory-limit-gb)" in msg, msg
+  assert "--seeds" in msg and "--replay-capacity" in msg, msg
+  # the capacity it names does fit
+  cap = int(msg.split("--replay-capacity ")[1].split()[0])
+  assert cap > 0
+  ok = config.load("debug", **{**SMALL, "replay_capacity": cap, "memory_limit_gb": 0.05})
+  env, agent = _factories()["env_factory"](ok, "train"), _factories()["agent_factory"](ok, None)
+  from mjx_infopower.train import memory, program
+  init_fn, _, _ = program.make_train(ok, env, env, agent)
+  memory.check(ok, memory.estimate(ok, init_fn, env.episode_length, 1), int(0.05 * memory.GiB), "test", 1)
+
+
+def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(tmp_path):
+  full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
+  r = _run(full)
+  assert r.returncode == 0, r.stderr[-3000:]
+  r = _run(cut, kill=3)                       # checkpoint at 2, record of 3 written, then SIGKILL
+  assert r.returncode == -signal.SIGKILL, (r.returncode, r.stderr[-3000:])
+  assert [os.path.basename(p) for p in checkpoint.complete(cut)] == ["iter_00000002"]
+  assert max(m["iteration"] for m in _metrics(cut)) == 3
+
+  # a corrupt copy: clear error, nothing overwritten
+  bad = str(tmp_path / "bad")
+  shutil.copytree(cut, bad)
+  for dirpath, _, files in os.walk(os.path.join(bad, "checkpoints", "iter_00000002", "state")):
+    for name in files:
+      with open(os.path.join(dirpath, name), "wb") as f:
+        f.write(b"garbage")
+  before = open(os.path.join(bad, "metrics.jsonl")).read()
+  r = _run(bad, resume=True)
+  assert r.returncode != 0 and "CheckpointError" in r.stderr and "corrupt" in r.stderr, r.stderr[-3000:]
+  assert open(os.path.join(bad, "metrics.jsonl")).read() == before
+  # an incompatible config: clear error naming the field
+  r = _run(bad, resume=True, batch_size=3)
+  assert r.returncode != 0 and "incompatible" in r.stderr and "batch_size" in r.stderr, r.stderr[-3000:]
+  assert open(os.path.join(bad, "metrics.jsonl")).read() == before
+
+  r = _run(cut, resume=True)
+  assert r.returncode == 0, r.stderr[-3000:]
+  assert "resumed" in r.stdout
+  a, b = _metrics(full), _metrics(cut)
+  assert len(a) == len(b) and len(a) > 0
+  assert a == b
+  assert os.path.exists(os.path.join(cut, "curves.png")) and os.path.exists(os.path.join(cut, "summary.json"))
