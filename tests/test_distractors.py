@@ -124,10 +124,12 @@ def test_switch_every_50_steps_and_frames_advance():
 
 
 def test_random_start_differs_across_keys():
-    dist = playback.Distractor(_bank(V=5, F=50, size=8))
-    d = jax.vmap(dist.init)(jax.random.split(jax.random.key(0), 32))
+    dist = playback.Distractor(_bank(V=5, F=80, size=8))
+    d = jax.vmap(dist.init)(jax.random.split(jax.random.key(0), 64))
     assert len(set(np.asarray(d.video).tolist())) > 1
     assert len(set(np.asarray(d.frame).tolist())) > 5
+    # A 50-step segment never loops when F >= 50: starts lie in [0, F - 50].
+    assert dist.start_frames == 31 and int(np.max(d.frame)) <= 30
     assert np.all(np.asarray(d.steps) == 0) and np.all(np.asarray(d.level) == 3)
 
 

@@ -92,6 +92,10 @@ class Distractor:
         self.level = int(level)
         self.ground_plane_alpha = float(ground_plane_alpha)
         self.switch_every = int(switch_every)
+        # Start frames from which a whole `switch_every`-step segment plays without looping
+        # (no jump cut); videos shorter than that loop from any start.
+        F = self.num_frames
+        self.start_frames = F - self.switch_every + 1 if F >= self.switch_every else F
         self.names = tuple(names) if names is not None else tuple(f"video{i}" for i in range(V))
         if len(self.names) != V:
             raise ValueError(f"{len(self.names)} names for {V} videos")
@@ -102,7 +106,7 @@ class Distractor:
 
     # -- playback --------------------------------------------------------------------------
     def _pick(self, rng, exclude=None):
-        """Random (video, start frame); a new video differs from `exclude` when V > 1."""
+        """Random (video, start frame < start_frames); a new video differs from `exclude`."""
         k_video, k_frame = jax.random.split(rng)
         logits = jnp.log(self.weights)
         if exclude is not None and self.num_videos > 1:
@@ -110,7 +114,7 @@ class Distractor:
             # Keep the current video only if it is the one video with positive weight.
             logits = jnp.where(jnp.any(jnp.isfinite(others)), others, logits)
         video = jax.random.categorical(k_video, logits).astype(jnp.int32)
-        frame = jax.random.randint(k_frame, (), 0, self.num_frames, dtype=jnp.int32)
+        frame = jax.random.randint(k_frame, (), 0, self.start_frames, dtype=jnp.int32)
         return video, frame
 
     def init(self, rng, level=None) -> DistractorState:
@@ -121,8 +125,8 @@ class Distractor:
                                level=jnp.asarray(level, jnp.int32))
 
     def advance(self, dstate: DistractorState, rng) -> DistractorState:
-        """One agent step of playback: next frame (looping); a new random video every
-        `switch_every` steps (50 in the paper)."""
+        """One agent step of playback: next frame (looping after the last); a new random video
+        and start frame every `switch_every` steps (50 in the paper)."""
         steps = dstate.steps + 1
         switch = steps >= self.switch_every
         new_video, new_frame = self._pick(rng, exclude=dstate.video)
