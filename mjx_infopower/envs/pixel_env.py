@@ -1,0 +1,228 @@
+"""Pixel environment: physics + action repeat + one rendered, composited frame per agent step.
+
+`PixelEnv.reset(rng) -> State` and `PixelEnv.step(state, action) -> State` are pure and work under
+`jit`, `vmap` and nested `vmap` (docs/INTERFACES.md, envs). `State` is Playground's (brax-style:
+data, obs, reward, done, metrics, info), so Playground's and brax's wrappers apply.
+
+One agent step = `action_repeat` control steps of `n_substeps` physics substeps each (the reward is
+the sum over the control steps, each evaluated on the kinematics *after* that control step, as
+dm_control does), then one render of the state the agent is in and one composite.
+
+Auto-reset: the step after the one that returned `done=1` starts a new episode (reward 0, action
+ignored, `info["first"]=True`). It costs no reset and no second render: the next episode's initial
+state is *sampled* every step (a few random numbers; ball_in_cup and finger add 16
+kinematics+collision passes for dm_control's rejection of penetrating states) and swapped into
+`data` with a `where` before the step's final kinematics pass, so the one render of the step draws
+whichever state the agent ends up in. Under `vmap` the physics of the (discarded) stepped state is
+computed as well, as in any batched auto-reset. cheetah's initial state needs 200 settling
+substeps (dm_control), too much per step: there auto-reset reuses a settled state drawn at
+`reset` (brax's AutoResetWrapper behaviour); `reset` itself always draws fresh ones. The trainer
+calls `reset` per episode and does not rely on auto-reset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+from mujoco_playground._src import mjx_env
+
+from mjx_infopower import render as render_lib
+from mjx_infopower.envs import initial_states
+from mjx_infopower.envs import physics
+from mjx_infopower.envs import tasks
+
+State = mjx_env.State
+DISTRACTORS = (None, "natural", "procedural", "agent", "shifted-agent")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+  """Overrides accepted by `envs.make(task, **overrides)`; defaults reproduce the paper."""
+  image_size: int = 64             # H = W (static)
+  action_repeat: int = 2           # control steps per agent step (static)
+  distractor: str | None = None    # None | "natural" | "procedural" | "agent" | "shifted-agent"
+  video_dir: str | None = None     # videos for "natural" (None: procedural videos)
+  level: int = 3                   # distractor level 1, 2, 3 (window 32, 40, 64 px at 64x64)
+  grayscale: bool = False          # grey distractor videos (Kinetics setting, Table 2)
+  split: str = "train"             # distractor video split: "train" | "test" | "all"
+  seed: int = 0                    # seeds the distractor videos and their split
+  distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
+
+  def __post_init__(self):
+    if not isinstance(self.image_size, int) or self.image_size < 8:
+      raise ValueError(f"image_size must be an int >= 8, got {self.image_size!r}")
+    if not isinstance(self.action_repeat, int) or self.action_repeat < 1:
+      raise ValueError(f"action_repeat must be an int >= 1, got {self.action_repeat!r}")
+    if tasks.EPISODE_CONTROL_STEPS % self.action_repeat:
+      raise ValueError(f"action_repeat {self.action_repeat} does not divide the "
+                       f"{tasks.EPISODE_CONTROL_STEPS}-step episode")
+    if self.distractor not in DISTRACTORS:
+      raise ValueError(f"distractor must be one of {DISTRACTORS}, got {self.distractor!r}")
+    if self.level not in (1, 2, 3):
+      raise ValueError(f"level must be 1, 2 or 3, got {self.level!r}")
+
+
+class PixelEnv:
+  """A task rendered to uint8 [H, W, 3] observations. Static: models, renderer, distractor."""
+
+  def __init__(self, task: tasks.TaskPhysics, config: EnvConfig):
+    self._task = task
+    self._config = config
+    self._template = mjx.make_data(task.mjx_model)
+    size = config.image_size
+    self._renderer = render_lib.make_renderer(task.mj_model, camera=task.spec.camera, height=size, width=size)
+    self._distractor = None
+    if config.distractor is not None:
+      from mjx_infopower import distractors  # pylint: disable=g-import-not-at-top  (imports envs)
+      self._distractor = distractors.make(
+          config.distractor, image_size=size, task=task.spec.name, video_dir=config.video_dir,
+          level=config.level, grayscale=config.grayscale, split=config.split, seed=config.seed,
+          **dict(config.distractor_options))
+
+  # ---- static properties -------------------------------------------------------------------
+  @property
+  def task(self) -> str:
+    return self._task.spec.name
+
+  @property
+  def config(self) -> EnvConfig:
+    return self._config
+
+  @property
+  def mj_model(self) -> mujoco.MjModel:
+    return self._task.mj_model
+
+  @property
+  def mjx_model(self) -> mjx.Model:
+    return self._task.mjx_model
+
+  @property
+  def camera(self) -> int:
+    return self._task.spec.camera
+
+  @property
+  def renderer(self):
+    return self._renderer
+
+  @property
+  def distractor(self):
+    return self._distractor
+
+  @property
+  def action_size(self) -> int:
+    return int(self._task.mj_model.nu)
+
+  @property
+  def observation_size(self) -> tuple[int, int, int]:
+    return (self._config.image_size, self._config.image_size, 3)
+
+  @property
+  def episode_length(self) -> int:
+    """Agent steps per episode: 1000 control steps / action_repeat."""
+    return tasks.EPISODE_CONTROL_STEPS // self._config.action_repeat
+
+  @property
+  def control_steps_per_agent_step(self) -> int:
+    return self._config.action_repeat
+
+  @property
+  def substeps_per_agent_step(self) -> int:
+    return self._config.action_repeat * self._task.n_substeps
+
+  # ---- pure functions ----------------------------------------------------------------------
+  def _prepare(self, rng: jax.Array) -> tuple[initial_states.Init, mjx.Data]:
+    """A fresh initial state and its kinematics (cheetah: after its 200 settling substeps)."""
+    init = self._task.sample_init(rng)
+    data = physics.step1(self.mjx_model, initial_states.data_from_init(self.mjx_model, self._template, init))
+    if self._task.spec.settle_steps:
+      data = tasks.settle(self._task, data)
+      init = initial_states.Init(qpos=data.qpos, qvel=data.qvel, mocap_pos=data.mocap_pos, act=data.act)
+    return init, data
+
+  def _observe(self, data: mjx.Data, dstate) -> jax.Array:
+    frame = self._renderer.render(data)
+    if self._distractor is None:
+      return frame["rgb"]
+    return self._distractor.composite(dstate, frame["rgb"], frame["segmentation"], self._renderer.floor_geom_ids)
+
+  def reset(self, rng: jax.Array, level=None) -> State:
+    """Start an episode: random initial state, random distractor video/frame; one render.
+
+    `level` (optional, may be traced) overrides the distractor level for this env.
+    """
+    k_init, k_spare, k_dist, k_next = jax.random.split(rng, 4)
+    _, data = self._prepare(k_init)
+    info = {"rng": k_next, "steps": jnp.zeros((), jnp.int32), "first": jnp.ones((), bool),
+            "qpos": data.qpos, "qvel": data.qvel}
+    if self._task.spec.settle_steps:
+      info["spare_init"] = self._prepare(k_spare)[0]
+    dstate = None
+    if self._distractor is not None:
+      dstate = self._distractor.init(k_dist, level=level)
+      info["distractor"] = dstate
+    _, metrics = self._task.reward(data, jnp.zeros(self.action_size))
+    metrics = jax.tree.map(jnp.zeros_like, metrics)
+    return State(data=data, obs=self._observe(data, dstate), reward=jnp.zeros(()), done=jnp.zeros(()),
+                 metrics=metrics, info=info)
+
+  def step(self, state: State, action: jax.Array) -> State:
+    """One agent step (action_repeat control steps, one frame), or a new episode after done=1."""
+    A = self.action_size
+    assert action.shape == (A,), (action.shape, (A,))
+    m, n = self.mjx_model, self._task.n_substeps
+    total = self._config.action_repeat * n
+    new_episode = state.done > 0
+    rng, k_init, k_dist, k_adv = jax.random.split(state.info["rng"], 4)
+
+    # Auto-reset: the next episode's initial state is swapped into the state fields (not the
+    # derived ones, which step1/step2 recompute) just before the last kinematics pass.
+    spare = state.info["spare_init"] if self._task.spec.settle_steps else self._task.sample_init(k_init)
+
+    def substep(carry, i):
+      d, r = carry
+      d = physics.step2(m, d)
+      d = _swap_in(d, spare, self._template.mocap_quat, new_episode & (i == total - 1))
+      d = physics.step1(m, d)
+      r_ctrl, metrics = self._task.reward(d, action)
+      return (d, r + jnp.where((i + 1) % n == 0, r_ctrl, 0.0)), metrics
+
+    data = state.data.replace(ctrl=action.astype(state.data.ctrl.dtype))
+    (data, reward), metrics = jax.lax.scan(substep, (data, jnp.zeros(())), jnp.arange(total))
+    metrics = jax.tree.map(lambda x: x[-1], metrics)
+
+    unstable = jnp.isnan(data.qpos).any() | jnp.isnan(data.qvel).any() | jnp.isnan(reward)
+    steps = jnp.where(new_episode, 0, state.info["steps"] + 1)
+    done = jnp.where(new_episode, False, unstable | (steps >= self.episode_length))
+    reward = jnp.where(new_episode | unstable, 0.0, reward)
+    metrics = jax.tree.map(lambda x: jnp.where(new_episode, jnp.zeros_like(x), x), metrics)
+
+    info = dict(state.info, rng=rng, steps=steps, first=new_episode, qpos=data.qpos, qvel=data.qvel)
+    dstate = None
+    if self._distractor is not None:
+      old = state.info["distractor"]
+      dstate = jax.tree.map(lambda a, b: jnp.where(new_episode, a, b),
+                            self._distractor.init(k_dist, level=old.level), self._distractor.advance(old, k_adv))
+      info["distractor"] = dstate
+    return State(data=data, obs=self._observe(data, dstate), reward=reward.astype(jnp.float32),
+                 done=done.astype(jnp.float32), metrics=metrics, info=info)
+
+  def render(self, state: State) -> dict[str, jax.Array]:
+    """{"rgb": uint8[H,W,3], "segmentation": int32[H,W]} of `state`, without distractors."""
+    return self._renderer.render(state.data)
+
+
+def _swap_in(d: mjx.Data, init: initial_states.Init, mocap_quat0: jax.Array, where: jax.Array) -> mjx.Data:
+  """`d` with its state fields (qpos, qvel, act, mocap, time, warm start) from `init` where `where`.
+
+  Everything else in `mjx.Data` is derived from these by `step1` / `step2`, so this is a complete
+  reset of the simulator at the cost of a select over a few hundred floats.
+  """
+  sel = lambda new, old: jnp.where(where, new.astype(old.dtype).reshape(old.shape), old)
+  return d.replace(qpos=sel(init.qpos, d.qpos), qvel=sel(init.qvel, d.qvel), act=sel(init.act, d.act),
+                   mocap_pos=sel(init.mocap_pos, d.mocap_pos),
+                   mocap_quat=sel(mocap_quat0, d.mocap_quat),
+                   time=sel(jnp.zeros(()), d.time), qacc_warmstart=sel(jnp.zeros_like(d.qacc_warmstart), d.qacc_warmstart))

@@ -1,0 +1,204 @@
+"""Env tests: every task resets, steps and renders under jit + vmap; action repeat; auto-reset;
+nested vmap; distractors composited; substeps equal mjx.step; bad input errors.
+
+MJX compiles are slow on CPU, so each task is compiled once (`rollout`, cached, shared with
+tests/test_reward_parity.py) at a tiny image size, and the API details are tested on cartpole.
+"""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_infopower import envs
+from mjx_infopower.envs import physics
+
+B, T = 16, 4   # envs per task x agent steps: 64 states per task for the reward parity test
+SIZE = 16      # image side for the per-task tests (compile time grows with it)
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollout:
+  env: envs.PixelEnv
+  first: object   # State [B] after reset
+  states: object  # State [T, B] after each step
+  actions: np.ndarray  # [T, B, A]
+
+
+@functools.lru_cache(maxsize=None)
+def rollout(task: str) -> Rollout:
+  """Reset B envs and take T random-action steps, action_repeat=1, in one jitted program."""
+  env = envs.make(task, image_size=SIZE, action_repeat=1)
+  keys = jax.random.split(jax.random.PRNGKey(0), B)
+  actions = jax.random.uniform(jax.random.PRNGKey(1), (T, B, env.action_size), minval=-1, maxval=1)
+
+  @jax.jit
+  def run(keys, actions):
+    first = jax.vmap(env.reset)(keys)
+    def body(s, a):
+      s = jax.vmap(env.step)(s, a)
+      return s, s
+    return first, jax.lax.scan(body, first, actions)[1]
+
+  first, states = jax.device_get(run(keys, actions))
+  return Rollout(env, first, states, np.asarray(actions))
+
+
+@pytest.mark.parametrize("task", sorted(envs.TASKS))
+def test_task_resets_steps_renders(task):
+  r = rollout(task)
+  env, s0, ss = r.env, r.first, r.states
+  A = env.action_size
+  assert r.actions.shape == (T, B, A)
+  assert s0.obs.shape == (B, SIZE, SIZE, 3) and s0.obs.dtype == np.uint8, (s0.obs.shape, s0.obs.dtype)
+  assert ss.obs.shape == (T, B, SIZE, SIZE, 3) and ss.obs.dtype == np.uint8
+  assert s0.info["first"].all() and not ss.info["first"].any()
+  np.testing.assert_array_equal(ss.info["steps"], np.broadcast_to(np.arange(1, T + 1)[:, None], (T, B)))
+  assert (s0.reward == 0).all() and (s0.done == 0).all() and (ss.done == 0).all()
+  assert ss.reward.dtype == np.float32 and np.isfinite(ss.reward).all()
+  assert ss.info["qpos"].shape == (T, B, env.mj_model.nq) and ss.info["qvel"].shape == (T, B, env.mj_model.nv)
+  np.testing.assert_array_equal(ss.info["qpos"], ss.data.qpos)
+  assert np.isfinite(ss.info["qpos"]).all() and np.isfinite(ss.info["qvel"]).all()
+  # Initial states are random (different per env) and the physics moves.
+  assert np.ptp(s0.info["qpos"], axis=0).max() > 1e-3, "all envs start in the same state"
+  assert np.abs(ss.info["qpos"][-1] - s0.info["qpos"]).max() > 1e-6, "physics did not move"
+  # The renderer draws something: frames are not a single colour.
+  assert (np.ptp(s0.obs.reshape(B, -1, 3), axis=1) > 0).any(axis=-1).all(), "blank frames"
+  assert env.episode_length == 1000 and env.camera == envs.TASKS[task].camera
+
+
+def test_cameras_and_episode_lengths_are_dreamers():
+  for name, spec in envs.TASKS.items():
+    assert spec.camera == (2 if name.startswith("quadruped") else 0), name
+    assert round(1000 * spec.ctrl_dt / spec.sim_dt) > 0
+  env = envs.make("cartpole-balance", image_size=SIZE)  # action_repeat=2 by default
+  assert env.episode_length == 500 and env.substeps_per_agent_step == 2
+
+
+def test_unknown_task_lists_known_ones():
+  with pytest.raises(ValueError, match="unknown task 'walker-jump'.*walker-walk"):
+    envs.make("walker-jump")
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"image_sise": 64}, "unknown env overrides"),
+    ({"distractor": "kinetics"}, "distractor must be one of"),
+    ({"level": 4}, "level must be"),
+    ({"action_repeat": 3}, "does not divide"),
+    ({"image_size": 0}, "image_size"),
+])
+def test_bad_overrides_are_named(overrides, message):
+  with pytest.raises(ValueError, match=message):
+    envs.make("cartpole-balance", **overrides)
+
+
+# ---- API details on cartpole, nested vmap [seeds=2, envs=2], action_repeat 2 --------------------
+
+@functools.lru_cache(maxsize=None)
+def cartpole():
+  env = envs.make("cartpole-balance_sparse", image_size=SIZE, action_repeat=2)
+  reset = jax.jit(jax.vmap(jax.vmap(env.reset)))
+  step = jax.jit(jax.vmap(jax.vmap(env.step)))
+  return env, reset, step
+
+
+def test_nested_vmap_and_action_repeat_matches_two_control_steps():
+  env, reset, step = cartpole()
+  keys = jax.random.split(jax.random.PRNGKey(3), 4).reshape(2, 2, -1)
+  s0 = reset(keys)
+  assert s0.obs.shape == (2, 2, SIZE, SIZE, 3)
+  a = jnp.full((2, 2, 1), 0.7)
+  s1 = step(s0, a)
+  assert s1.obs.shape == (2, 2, SIZE, SIZE, 3) and s1.reward.shape == (2, 2)
+  # Same physics as two action_repeat=1 steps: same state, reward = the sum of both.
+  one = rollout("cartpole-balance_sparse").env
+  step1 = jax.jit(jax.vmap(jax.vmap(one.step)))
+  t = step1(step1(s0, a), a)
+  np.testing.assert_allclose(s1.info["qpos"], t.info["qpos"], atol=1e-6)
+  np.testing.assert_allclose(s1.reward, t.reward + step1(s0, a).reward, atol=1e-6)
+  np.testing.assert_array_equal(s1.obs, t.obs)
+
+
+def test_action_repeat_renders_once_per_agent_step():
+  env = envs.make("cartpole-balance_sparse", image_size=SIZE, action_repeat=4)
+  calls = []
+  real = env.renderer.render
+  env._renderer = dataclasses.replace(env.renderer, render=lambda d: calls.append(1) or real(d))  # pylint: disable=protected-access
+  s = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+  assert len(calls) == 1
+  jax.eval_shape(env.step, s, jnp.zeros(1))
+  assert len(calls) == 2, f"step rendered {len(calls) - 1} times"
+
+
+def test_obs_is_the_state_the_agent_is_in():
+  env, reset, step = cartpole()
+  s = step(reset(jax.random.split(jax.random.PRNGKey(4), 4).reshape(2, 2, -1)), jnp.ones((2, 2, 1)))
+  frames = jax.jit(jax.vmap(jax.vmap(env.render)))(s)
+  np.testing.assert_array_equal(s.obs, frames["rgb"])
+  assert frames["segmentation"].dtype == np.int32 and frames["segmentation"].shape == (2, 2, SIZE, SIZE)
+
+
+def test_auto_reset_starts_a_new_episode():
+  env, reset, step = cartpole()
+  s0 = reset(jax.random.split(jax.random.PRNGKey(5), 4).reshape(2, 2, -1))
+  a = jnp.ones((2, 2, 1))
+  # Time limit: the step that reaches episode_length returns done=1 ...
+  s = s0.replace(info=dict(s0.info, steps=jnp.full((2, 2), env.episode_length - 1, jnp.int32)))
+  last = step(s, a)
+  assert (last.done == 1).all() and not last.info["first"].any()
+  # ... and the next step starts a new episode: first frame, zero reward, step counter 0.
+  new = step(last, a)
+  assert new.info["first"].all() and (new.done == 0).all() and (new.reward == 0).all()
+  assert (new.info["steps"] == 0).all()
+  cont = step(last.replace(done=jnp.zeros((2, 2))), a)
+  assert np.abs(new.info["qpos"] - cont.info["qpos"]).max() > 1e-3, "auto-reset kept the old state"
+  # The new initial state is in cartpole's initial distribution (|cart| <= .1, |angle| <= .034).
+  assert (np.abs(new.info["qpos"][..., 0]) <= 0.1).all() and (np.abs(new.info["qpos"][..., 1]) <= 0.034).all()
+  assert (np.abs(new.data.time) < 1e-9).all()
+  np.testing.assert_array_equal(new.obs, jax.jit(jax.vmap(jax.vmap(env.render)))(new)["rgb"])
+  # After the new first frame, steps continue as usual.
+  nxt = step(new, a)
+  assert not nxt.info["first"].any() and (nxt.info["steps"] == 1).all()
+
+
+def test_substeps_equal_mjx_step():
+  """step1(step2(.)) repeated == mjx.step repeated (then step1), on walker (contacts, Euler)."""
+  task = envs.TASKS["walker-walk"]
+  env = rollout("walker-walk").env
+  m = env.mjx_model
+  d0 = jax.tree.map(lambda x: x[0, 0], rollout("walker-walk").states.data)
+  d0 = d0.replace(ctrl=jnp.full(env.action_size, 0.5))
+
+  @jax.jit
+  def both(d):
+    ours = physics.substeps(m, d, 10)
+    ref = jax.lax.scan(lambda d, _: (mjx.step(m, d), None), d, None, length=10)[0]
+    return ours, physics.step1(m, ref)
+
+  ours, ref = both(d0)
+  del task
+  np.testing.assert_allclose(ours.qpos, ref.qpos, atol=1e-5)
+  np.testing.assert_allclose(ours.xpos, ref.xpos, atol=1e-5)
+  np.testing.assert_allclose(ours.sensordata, ref.sensordata, atol=1e-4)
+
+
+def test_distractor_is_composited_where_background():
+  env = envs.make("cartpole-balance_sparse", image_size=SIZE, action_repeat=2, distractor="procedural",
+                  distractor_options={"num_videos": 4, "frames": 8})
+  reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+  s0 = reset(jax.random.split(jax.random.PRNGKey(6), 3))
+  s1 = step(s0, jnp.zeros((3, 1)))
+  clean = jax.jit(jax.vmap(env.render))(s1)
+  agent = clean["segmentation"] >= 0
+  background = clean["segmentation"] == -1
+  assert background.any() and agent.any()
+  obs, rgb = np.asarray(s1.obs), np.asarray(clean["rgb"])
+  floor = np.isin(np.asarray(clean["segmentation"]), env.renderer.floor_geom_ids)
+  body = agent & ~floor
+  np.testing.assert_array_equal(obs[body], rgb[body])
+  assert (obs[background] != rgb[background]).any(), "no video behind the agent"
+  assert (s1.info["distractor"].steps == s0.info["distractor"].steps + 1).all()
