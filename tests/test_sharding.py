@@ -1,0 +1,61 @@
+"""Seeds sharded over 2 forced CPU devices give the per-seed results of the unsharded run
+(in a subprocess: XLA_FLAGS must be set before jax starts).
+
+Integer / uint8 / bool leaves (replay frames, counters, RNG keys, first flags) are bitwise equal;
+float leaves agree to ~1e-6 relative, not bitwise: XLA:CPU picks different matmul blockings for a
+vmapped batch of 4 seeds than for 2 per device, which reorders float32 sums (measured worst
+absolute difference on this fake program: 7.7e-7)."""
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+SCRIPT = r"""
+import jax, numpy as np
+from mjx_infopower.train import config, program, sharding
+from tests.test_train_fakes import FakeAgent, FakeEnv
+assert len(jax.devices()) == 2, jax.devices()
+cfg = config.load("debug", image_size=8, env_steps=60, episode_steps=0, prefill_episodes=2,
+                  updates_per_iter=3, batch_size=2, seq_len=4, sim_points=5, seeds=4,
+                  per_seed={"c0": [1.0, 2.0, 3.0, 4.0]})
+init_fn, iteration_fn, eval_fn = program.make_train(cfg, FakeEnv(), FakeEnv(), FakeAgent())
+keys, hp = program.seed_keys(cfg), program.per_seed_hparams(cfg)
+
+def run(init, it, ev, keys, hp):
+  s = init(keys, hp)
+  ms = []
+  for _ in range(2):
+    s, m = it(s)
+    ms.append(m)
+  return jax.tree.map(np.asarray, (s, ms, ev(s)))
+
+plain = run(jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(iteration_fn)), jax.jit(jax.vmap(eval_fn)), keys, hp)
+mesh = sharding.make_mesh(cfg.seeds)
+assert mesh.devices.size == 2
+sh = sharding.seed_sharding(mesh)
+it = sharding.jit_seeds(iteration_fn, mesh, donate=True)
+s0 = sharding.jit_seeds(init_fn, mesh)(sharding.put(keys, sh), sharding.put(hp, sh))
+assert len(s0.replay.obs.sharding.device_set) == 2, s0.replay.obs.sharding
+assert s0.replay.obs.addressable_shards[0].data.shape[0] == 2
+sharded = run(lambda k, h: s0, it, sharding.jit_seeds(eval_fn, mesh), None, None)
+flat_a, flat_b = jax.tree.leaves(plain), jax.tree.leaves(sharded)
+assert len(flat_a) == len(flat_b)
+worst = max(float(np.max(np.abs(a.astype(np.float64) - b.astype(np.float64)))) if a.size else 0.0
+            for a, b in zip(flat_a, flat_b))
+exact = all(np.array_equal(a, b) for a, b in zip(flat_a, flat_b))
+ints_exact = all(np.array_equal(a, b) for a, b in zip(flat_a, flat_b) if a.dtype.kind in "uib")
+print("EXACT", exact, "INTS_EXACT", ints_exact, "WORST", worst)
+for a, b in zip(flat_a, flat_b):
+  np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+assert ints_exact
+"""
+
+
+def test_sharded_equals_unsharded():
+  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu",
+         "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+  r = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True,
+                     text=True, timeout=600)
+  assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-4000:])
+  assert "INTS_EXACT True" in r.stdout, r.stdout
