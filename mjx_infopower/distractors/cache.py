@@ -58,6 +58,7 @@ def save(path: str, **arrays: np.ndarray) -> None:
     try:
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a cache is shareable
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
