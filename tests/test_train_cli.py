@@ -1,0 +1,58 @@
+"""CLI: flags generated from TrainConfig, and a debug-preset run end to end with the real env and
+agent (subprocess): run directory contents, progress on the console, existing logdir refused."""
+import argparse
+import glob
+import json
+import os
+import subprocess
+import sys
+
+from mjx_infopower.train import cli
+from mjx_infopower.train import config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _parse(argv):
+  p = argparse.ArgumentParser()
+  cli.add_arguments(p)
+  return cli.config_from_args(p.parse_args(argv))
+
+
+def test_flags_come_from_the_config_dataclass():
+  cfg = _parse(["--logdir", "x", "--task", "walker-walk", "--seeds", "2", "--per-seed", "c0=100,1000",
+                "--agent", "deter=32", "--no-video", "--env-steps", "5000"])
+  assert cfg.task == "walker-walk" and cfg.seeds == 2 and cfg.env_steps == 5000 and not cfg.video
+  assert cfg.per_seed == {"c0": [100, 1000]} and cfg.agent == {"deter": 32}
+  assert _parse(["--logdir", "x"]) == config.TrainConfig()            # paper defaults
+  debug = _parse(["--logdir", "x", "--preset", "debug", "--batch-size", "3"])
+  assert debug.batch_size == 3 and debug.updates_per_iter == config.PRESETS["debug"]["updates_per_iter"]
+
+
+def test_debug_preset_end_to_end(tmp_path):
+  logdir = str(tmp_path / "run")
+  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu", "MUJOCO_GL": "osmesa",
+         "PYOPENGL_PLATFORM": "osmesa", "JAX_COMPILATION_CACHE_DIR": os.path.join(ROOT, ".cache", "jax")}
+  cmd = [sys.executable, "-m", "mjx_infopower.cli", "train", "--preset", "debug", "--logdir", logdir]
+  r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+  assert r.returncode == 0, r.stderr[-4000:]
+  assert "ETA" in r.stdout and "fps" in r.stdout and "eval/return" in r.stdout, r.stdout[-2000:]
+  cfg = json.load(open(os.path.join(logdir, "config.json")))
+  assert cfg["task"] == config.PRESETS["debug"]["task"]
+  recs = [json.loads(line) for line in open(os.path.join(logdir, "metrics.jsonl"))]
+  train = [r for r in recs if r["iteration"] > 0]
+  assert len(train) >= 3
+  for key in ("seed", "env_steps", "train/return", "dual/lambda", "fps"):
+    assert all(key in r for r in train), key
+  assert any(k.startswith("loss/") for k in train[0]), sorted(train[0])
+  assert any("eval/return" in r and "sim" in r for r in train)
+  assert os.path.getsize(os.path.join(logdir, "curves.png")) > 1000
+  assert glob.glob(os.path.join(logdir, "videos", "*.mp4"))
+  assert glob.glob(os.path.join(logdir, "checkpoints", "iter_*", "meta.json"))
+  assert glob.glob(os.path.join(logdir, "tensorboard", "*"))
+  assert json.load(open(os.path.join(logdir, "summary.json")))["finished"]
+  # the same logdir again, without --resume: refused, nothing touched
+  before = open(os.path.join(logdir, "metrics.jsonl")).read()
+  r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+  assert r.returncode == 2 and "already exists" in r.stderr, (r.returncode, r.stderr[-2000:])
+  assert open(os.path.join(logdir, "metrics.jsonl")).read() == before
