@@ -144,19 +144,24 @@ class Distractor:
     def composite(self, dstate: DistractorState, rgb, segmentation, floor_geom_ids=()) -> jax.Array:
         """uint8 [S, S, 3]: `rgb` with the video where `segmentation == -1`, and blended under
         the floor (`segmentation` in `floor_geom_ids`) at opacity `ground_plane_alpha`, inside
-        the level's centred window; agent pixels and pixels outside the window are untouched."""
+        the level's centred window; agent pixels and pixels outside the window are untouched.
+
+        One fused integer pass: per pixel a video weight w in 0..256 (256 background, the
+        floor's 256 * (1 - alpha) rounded, 0 elsewhere) and out = (w bg + (256 - w) rgb + 128) >> 8,
+        exact for w = 0 and 256; the floor's alpha is quantised to 1/256. On CPU this is ~8x
+        faster than selecting with `where` on [S, S, 3] and blending in float32.
+        """
         S = self.image_size
         assert rgb.shape == (S, S, 3), (rgb.shape, (S, S, 3))
         assert segmentation.shape == (S, S), (segmentation.shape, (S, S))
         bg = self.frame(dstate)
         window = window_mask(dstate.level, S)
-        background = (segmentation == -1) & window
-        out = jnp.where(background[..., None], bg, rgb.astype(jnp.uint8))
+        w = jnp.where((segmentation == -1) & window, 256, 0)
         floor_ids = tuple(int(i) for i in floor_geom_ids)
-        if floor_ids and self.ground_plane_alpha < 1.0:
+        w_floor = int(round(256 * (1.0 - self.ground_plane_alpha)))
+        if floor_ids and w_floor > 0:
             floor = jnp.isin(segmentation, jnp.asarray(floor_ids, jnp.int32)) & window
-            a = self.ground_plane_alpha
-            blend = a * rgb.astype(jnp.float32) + (1.0 - a) * bg.astype(jnp.float32)
-            blend = jnp.clip(jnp.round(blend), 0, 255).astype(jnp.uint8)
-            out = jnp.where(floor[..., None], blend, out)
-        return out
+            w = jnp.where(floor, w_floor, w)
+        w = w.astype(jnp.uint16)[..., None]
+        out = (w * bg.astype(jnp.uint16) + (256 - w) * rgb.astype(jnp.uint16) + 128) >> 8
+        return out.astype(jnp.uint8)
