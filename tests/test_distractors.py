@@ -229,6 +229,7 @@ def video_dir(tmp_path):
     seq.mkdir()
     for i in range(4):
         cv2.imwrite(str(seq / f"{i:03d}.png"), np.full((20, 30, 3), (10 * i, 100, 200), np.uint8))
+    (d / "annotations.json").write_text("{}")  # data-set side files are not videos
     return str(d)
 
 

@@ -18,6 +18,9 @@ import numpy as np
 from mjx_infopower.distractors import cache, convert
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm")
+# Files data sets ship next to their videos (annotations, archives): not videos, not errors.
+NON_VIDEO_EXTENSIONS = (".txt", ".md", ".json", ".csv", ".tsv", ".yaml", ".yml", ".xml", ".npz",
+                        ".npy", ".pkl", ".zip", ".tar", ".gz", ".tgz")
 
 
 class UnreadableVideoError(ValueError):
@@ -25,8 +28,8 @@ class UnreadableVideoError(ValueError):
 
 
 def list_entries(video_dir: str) -> list[str]:
-    """Sorted paths of the videos in `video_dir`: non-hidden files that are not loose images,
-    and sub-folders (image sequences). Loose images at the top level are not videos."""
+    """Sorted paths of the videos in `video_dir`: sub-folders (image sequences) and non-hidden
+    files, except loose images and NON_VIDEO_EXTENSIONS (annotations, archives)."""
     if not os.path.exists(video_dir):
         raise FileNotFoundError(f"video_dir does not exist: {video_dir}")
     if not os.path.isdir(video_dir):
@@ -40,7 +43,7 @@ def list_entries(video_dir: str) -> list[str]:
             entries.append(path)
         elif name.lower().endswith(IMAGE_EXTENSIONS):
             loose_images.append(path)
-        elif os.path.isfile(path):
+        elif os.path.isfile(path) and not name.lower().endswith(NON_VIDEO_EXTENSIONS):
             entries.append(path)
     if not entries:
         hint = (f" ({len(loose_images)} loose images found: put each image sequence in its own "
