@@ -19,6 +19,7 @@ from typing import Callable
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from mujoco import mjx
 
 from mjx_infopower.render import intersect
 from mjx_infopower.render import scene as scene_lib
@@ -75,6 +76,15 @@ def _normals(sc, obj, p_loc, mat_sel, size_sel):
   for t in {s[0] for s in sc.slices}:
     n_loc = jnp.where((typ == t)[:, None], intersect.NORMAL[t](p_loc, size), n_loc)
   return jnp.einsum("pij,pj->pi", mat_sel, n_loc)
+
+
+def pose(mx, d):
+  """The minimal MJX pass the renderer needs after setting qpos: kinematics (geom/site poses),
+  subtree centres of mass (tracking cameras and lights) and cameras. Much cheaper than
+  mjx.forward; use it to draw a state without stepping physics."""
+  d = mjx.kinematics(mx, d)
+  d = mjx.com_pos(mx, d)
+  return mjx.camlight(mx, d)
 
 
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,

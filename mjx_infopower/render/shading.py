@@ -20,7 +20,8 @@ def light_poses(lights: scene_lib.Lights, data):
   """
   if hasattr(data, "light_xpos") and hasattr(data, "light_xdir"):
     return data.light_xpos[lights.index], data.light_xdir[lights.index]
-  bpos, bmat = data.xpos[lights.bodyid], data.xmat[lights.bodyid]          # [L,3], [L,3,3]
+  bpos = data.xpos[lights.bodyid]                                          # [L, 3]
+  bmat = data.xmat[lights.bodyid].reshape(-1, 3, 3)                        # [L, 3, 3]
   fixed_pos = bpos + jnp.einsum("lij,lj->li", bmat, lights.pos)
   fixed_dir = jnp.einsum("lij,lj->li", bmat, lights.dir)
   track_pos = bpos + lights.pos0

@@ -1,0 +1,238 @@
+"""Renderer tests: analytic intersections, shapes/dtypes under jit + vmap + nested vmap, background
+labels, light poses, and silhouette IoU >= 0.9 against mujoco.Renderer on 20 random states per task.
+"""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from mjx_infopower import envs
+from mjx_infopower import render
+from mjx_infopower.render import intersect
+from mjx_infopower.render import reference
+from mjx_infopower.render import shading
+from mjx_infopower.render import tendon
+
+# ---------------------------------------------------------------- intersections, hand-made rays
+
+INF = np.inf
+# (type, size, origin, direction, expected t, expected local normal at the hit or None)
+RAYS = [
+    (intersect.SPHERE, (1, 0, 0), (0, 0, -5), (0, 0, 1), 4.0, (0, 0, -1)),
+    (intersect.SPHERE, (1, 0, 0), (0, 0, 0), (1, 0, 0), 1.0, (1, 0, 0)),       # from inside
+    (intersect.SPHERE, (1, 0, 0), (0, 2, -5), (0, 0, 1), INF, None),           # passes beside
+    (intersect.SPHERE, (1, 0, 0), (0, 0, -5), (0, 0, 2), 2.0, (0, 0, -1)),     # non-unit dir
+    (intersect.ELLIPSOID, (1, 2, 3), (0, -10, 0), (0, 1, 0), 8.0, (0, -1, 0)),
+    (intersect.ELLIPSOID, (1, 2, 3), (-10, 0, 0), (1, 0, 0), 9.0, (-1, 0, 0)),
+    (intersect.ELLIPSOID, (1, 2, 3), (0, 0, 10), (0, 0, -1), 7.0, (0, 0, 1)),
+    (intersect.CAPSULE, (0.5, 1, 0), (0, 0, 10), (0, 0, -1), 8.5, (0, 0, 1)),   # top cap 1 + .5
+    (intersect.CAPSULE, (0.5, 1, 0), (-5, 0, 0.5), (1, 0, 0), 4.5, (-1, 0, 0)),  # side
+    (intersect.CAPSULE, (0.5, 1, 0), (-5, 0, 1.2), (1, 0, 0), 5 - np.sqrt(0.25 - 0.04), None),
+    (intersect.CAPSULE, (0.5, 1, 0), (-5, 0, 1.6), (1, 0, 0), INF, None),
+    (intersect.CYLINDER, (0.5, 1, 0), (0, 0, 10), (0, 0, -1), 9.0, (0, 0, 1)),   # flat cap
+    (intersect.CYLINDER, (0.5, 1, 0), (-5, 0, 0.5), (1, 0, 0), 4.5, (-1, 0, 0)),
+    (intersect.CYLINDER, (0.5, 1, 0), (-5, 0, 1.2), (1, 0, 0), INF, None),       # above the cap
+    (intersect.CYLINDER, (0.5, 1, 0), (0.3, 0, -10), (0, 0, 1), 9.0, (0, 0, -1)),
+    (intersect.BOX, (1, 2, 3), (5, 0, 0), (-1, 0, 0), 4.0, (1, 0, 0)),
+    (intersect.BOX, (1, 2, 3), (0, 0, -10), (0, 0, 1), 7.0, (0, 0, -1)),
+    (intersect.BOX, (1, 2, 3), (5, 3, 0), (-1, 0, 0), INF, None),
+    (intersect.BOX, (1, 2, 3), (0, 0, 0), (0, 1, 0), 2.0, (0, 1, 0)),           # from inside
+    (intersect.PLANE, (1, 1, 0), (0, 0, 2), (0, 0, -1), 2.0, (0, 0, 1)),
+    (intersect.PLANE, (1, 1, 0), (0, 0, -2), (0, 0, 1), INF, None),             # back face
+    (intersect.PLANE, (1, 1, 0), (3, 0, 2), (0, 0, -1), INF, None),             # off the rectangle
+    (intersect.PLANE, (0, 0, 0), (3, 0, 2), (0, 0, -1), 2.0, (0, 0, 1)),        # infinite plane
+    (intersect.PLANE, (1, 1, 0), (0, 0, 2), (1, 0, 0), INF, None),              # parallel
+]
+
+
+@pytest.mark.parametrize("typ,size,o,d,t_want,n_want", RAYS)
+def test_intersection_hand_made_ray(typ, size, o, d, t_want, n_want):
+  size, o, d = (np.asarray(x, np.float32) for x in (size, o, d))
+  t = float(intersect.HIT[typ](o, d, size))
+  if np.isinf(t_want):
+    assert np.isinf(t), (intersect.NAMES[typ], t)
+    return
+  np.testing.assert_allclose(t, t_want, rtol=1e-5, atol=1e-5, err_msg=intersect.NAMES[typ])
+  if n_want is not None:
+    n = np.asarray(intersect.NORMAL[typ](o + t * d, size))
+    np.testing.assert_allclose(n, n_want, atol=1e-5, err_msg=intersect.NAMES[typ])
+
+
+def test_catenary_keeps_length_and_endpoints():
+  x0, x1 = jnp.array([0.0, 0.0, 0.0]), jnp.array([0.2, 0.0, -0.1])
+  up = jnp.array([0.0, 0.0, 1.0])
+  pts = np.asarray(tendon.catenary_points(x0, x1, up, 0.4, 29))
+  np.testing.assert_allclose(pts[0], x0, atol=1e-6)
+  np.testing.assert_allclose(pts[-1], x1, atol=1e-6)
+  poly = np.linalg.norm(np.diff(pts, axis=0), axis=-1).sum()
+  assert 0.38 < poly <= 0.4 + 1e-4, poly      # inscribed polyline of a 0.4 m string
+  assert pts[:, 2].min() < -0.1 - 0.05, pts[:, 2].min()   # it sags below the lower end
+  taut = np.asarray(tendon.catenary_points(x0, x1, up, 0.1, 29))   # shorter than the distance
+  np.testing.assert_allclose(taut, np.linspace(x0, x1, 29), atol=1e-6)
+
+
+# ---------------------------------------------------------------- a hand-made scene
+
+BALL_XML = """
+<mujoco>
+  <worldbody>
+    <light pos="0 0 3" dir="0 0 -1" directional="true"/>
+    <body><joint type="free"/><geom name="ball" type="sphere" size="0.5" rgba="1 0 0 1"/></body>
+    <camera name="front" pos="0 -3 0" xyaxes="1 0 0 0 0 1"/>
+    <camera name="away" pos="0 -3 0" xyaxes="-1 0 0 0 0 1"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _ball_frames(camera, size=16):
+  m = mujoco.MjModel.from_xml_string(BALL_XML)
+  renderer = render.make_renderer(m, camera=camera, height=size, width=size)
+  mx = mjx.put_model(m, impl="jax")
+  out = jax.jit(lambda d: renderer.render(render.pose(mx, d)))(mjx.make_data(mx))
+  return m, np.asarray(out["rgb"]), np.asarray(out["segmentation"])
+
+
+def test_background_is_minus_one_and_sphere_silhouette_is_exact():
+  m, rgb, seg = _ball_frames(camera=1)
+  assert (seg == -1).all(), np.unique(seg)
+  assert (rgb == 0).all(), "no skybox in this model: MuJoCo's clear colour is black"
+  m, rgb, seg = _ball_frames(camera=0)
+  # a ray hits the ball iff its angle to the view axis is below asin(r / distance)
+  rays = render.camera_rays(float(m.cam_fovy[0]), 16, 16)
+  angle = np.arccos(-rays[:, 2]).reshape(16, 16)
+  want = angle < np.arcsin(0.5 / 3.0)
+  np.testing.assert_array_equal(seg == 0, want)
+  assert set(np.unique(seg)) == {-1, 0}
+  assert (rgb[want][:, 0] > rgb[want][:, 1]).all(), "a red ball should look red"
+
+
+def test_bad_input_errors():
+  m = mujoco.MjModel.from_xml_string(BALL_XML)
+  with pytest.raises(ValueError, match="camera 5 out of range"):
+    render.make_renderer(m, camera=5)
+  with pytest.raises(TypeError, match="mujoco.MjModel"):
+    render.make_renderer("walker")
+  mesh_xml = """<mujoco><asset><mesh name="tet" vertex="0 0 0 1 0 0 0 1 0 0 0 1"/></asset>
+    <worldbody><geom name="rock" type="mesh" mesh="tet"/><camera name="c" pos="0 -3 0"/>
+    </worldbody></mujoco>"""
+  with pytest.raises(ValueError, match="rock.*mesh"):
+    render.make_renderer(mujoco.MjModel.from_xml_string(mesh_xml))
+
+
+# ---------------------------------------------------------------- the tasks
+
+def _task_models():
+  """One task per model family in envs.TASKS: (task, mj_model, camera)."""
+  seen, out = set(), []
+  for name in envs.TASKS:
+    family = name.split("-")[0]
+    if family not in seen:
+      seen.add(family)
+      out.append(name)
+  return out
+
+
+TASKS = _task_models()
+
+
+@pytest.fixture(scope="module")
+def walker():
+  return _env_model("walker-walk")
+
+
+def test_jit_vmap_nested_vmap_shapes_dtypes(walker):
+  m, camera = walker
+  renderer = render.make_renderer(m, camera=camera, height=12, width=16)
+  assert renderer.camera == camera and renderer.floor_geom_ids == (0,)
+  mx = mjx.put_model(m, impl="jax")
+  dx = mjx.make_data(mx)
+  states = reference.random_states(m, 6, seed=3, rollout_steps=0)
+  qpos = jnp.asarray(np.stack([s[0] for s in states]), jnp.float32).reshape(2, 3, -1)
+
+  def one(q):
+    return renderer.render(render.pose(mx, dx.replace(qpos=q)))
+
+  out = jax.jit(jax.vmap(jax.vmap(one)))(qpos)
+  assert out["rgb"].shape == (2, 3, 12, 16, 3) and out["rgb"].dtype == jnp.uint8
+  assert out["segmentation"].shape == (2, 3, 12, 16) and out["segmentation"].dtype == jnp.int32
+  single = jax.jit(one)(qpos[1, 2])
+  np.testing.assert_array_equal(out["segmentation"][1, 2], single["segmentation"])
+  assert np.abs(out["rgb"][1, 2].astype(int) - single["rgb"].astype(int)).max() <= 1
+  seg = np.asarray(out["segmentation"])
+  assert seg.min() >= -1 and seg.max() < m.ngeom
+  assert (seg[:, :, 0] == -1).all(), "the top row of the walker's side view is sky"
+
+
+@pytest.mark.parametrize("task", ["walker-walk", "finger-spin"])
+def test_light_poses_match_mujoco(task):
+  m, camera = _env_model(task)
+  d = mujoco.MjData(m)
+  d.qpos[:] = reference.random_states(m, 1, seed=1)[0][0]
+  mujoco.mj_forward(m, d)
+  lights = render.make_renderer(m, camera=camera, height=4, width=4).lights
+  pos, dir_ = shading.light_poses(lights, mjx.put_data(m, d, impl="jax"))
+  np.testing.assert_allclose(pos, d.light_xpos[lights.index], atol=1e-5)
+  np.testing.assert_allclose(dir_, d.light_xdir[lights.index], atol=1e-5)
+
+
+_POSE_FIELDS = ("xpos", "xmat", "subtree_com", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat",
+                "cam_xpos", "cam_xmat")
+
+
+def _stacked_data(m, states):
+  """mjx.Data of each state after mujoco.mj_forward (pose fields only), batched on axis 0."""
+  d = mujoco.MjData(m)
+  fields = {k: [] for k in _POSE_FIELDS}
+  for qpos, qvel in states:
+    d.qpos[:], d.qvel[:] = qpos, qvel
+    mujoco.mj_forward(m, d)
+    for k in _POSE_FIELDS:
+      x = np.array(getattr(d, k), np.float32)
+      fields[k].append(x.reshape(-1, 3, 3) if k.endswith("xmat") else x)
+  template = mjx.put_data(m, d, impl="jax")
+  stacked = {k: jnp.asarray(np.stack(v)) for k, v in fields.items()}
+  return template, stacked
+
+
+def _env_model(task):
+  """(mj_model, camera) of envs.make(task); our own loader, with a warning, if envs fails."""
+  try:
+    env = envs.make(task)
+    return env.mj_model, env.camera
+  except Exception as e:  # noqa: BLE001 -- an envs failure is envs' test's to report
+    warnings.warn(f"envs.make({task!r}) failed ({type(e).__name__}: {e}); "
+                  "testing the renderer on render.reference.load_model instead")
+    return reference.load_model(task), reference.TASK_CAMERAS[task.split("-")[0]]
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("task", TASKS)
+def test_silhouette_iou_against_mujoco(task):
+  """Agent pixels (neither background nor floor) agree with mujoco.Renderer: mean IoU >= 0.9.
+
+  Both draw the same mj_forward'ed states (ours batched with vmap); MJX's own kinematics path
+  is covered by the tests above, and compiling only the renderer keeps this test fast.
+  """
+  m, camera = _env_model(task)
+  states = reference.random_states(m, 20, seed=0)
+  _, ref_seg = reference.reference_frames(m, states, camera, 64, 64)
+  renderer = render.make_renderer(m, camera=camera, height=64, width=64)
+  template, stacked = _stacked_data(m, states)
+  frames = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))(stacked)
+  seg = np.asarray(frames["segmentation"])
+  ref = reference.reference_silhouette(m, ref_seg)
+  ours = reference.silhouette(seg, renderer.floor_geom_ids)
+  assert ref.sum(axis=(1, 2)).min() > 0, f"{task}: agent out of view in some reference frames"
+  ious = reference.iou(ref, ours)
+  assert ious.mean() >= 0.9, (task, ious.round(3))
+  # the floor too: the same pixels are floor in both
+  floor_ref = (ref_seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & np.isin(
+      ref_seg[..., 0], renderer.floor_geom_ids)
+  floor_ours = np.isin(seg, renderer.floor_geom_ids)
+  assert reference.iou(floor_ref, floor_ours).mean() >= 0.9, task
