@@ -30,6 +30,10 @@ class TrainState:
   step: jax.Array       # number of updates done (int32 [])
 
 
+def _global_norm(tree):
+  return jnp.sqrt(sum(jnp.sum(jnp.square(x.astype(jnp.float32))) for x in jax.tree.leaves(tree)))
+
+
 def _optimizer(lr: float, cfg: config_lib.AgentConfig):
   return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(lr, eps=cfg.adam_eps))
 
@@ -97,7 +101,7 @@ class Agent:
     for k in ("model", "actor", "value"):
       upd, new_opt[k] = self.opt[k].update(grads[k], ts.opt_state[k], params[k])
       new_params[k] = optax.apply_updates(params[k], upd)
-      metrics["grad_norm/" + k] = optax.global_norm(grads[k])
+      metrics["grad_norm/" + k] = _global_norm(grads[k])
     metrics.update({"dual/lambda": lam, "constraint/c0": ts.c0})
     metrics = {k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()}
     new_ts = ts.replace(params=new_params, opt_state=new_opt, lam=lam, step=ts.step + 1)

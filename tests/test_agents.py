@@ -1,0 +1,231 @@
+"""The agent API end to end at tiny sizes (16x16 images, debug networks, B=4, T=8): every variant
+inits, updates and acts; updates lower the loss; lambda moves the right way; no NaN at uint8
+extremes; vmap over seeds equals separate runs; bf16 compute matches f32 within tolerance."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_infopower import agents
+from mjx_infopower.agents import world_model
+
+OBS, A, B, T = (16, 16, 3), 2, 4, 8
+
+
+# XLA's backend optimisation off: CPU compiles take about half as long; results are the same.
+_FAST = {"xla_backend_optimization_level": 0}
+
+
+def fast_jit(fn):
+  """jax.jit(fn), compiled per argument shapes with _FAST options (falls back to plain jit)."""
+  cache, jitted = {}, jax.jit(fn)
+
+  def call(*args):
+    leaves, tree = jax.tree.flatten(args)
+    key = (tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
+    if key not in cache:
+      lowered = jitted.lower(*args)
+      try:
+        cache[key] = lowered.compile(_FAST)
+      except Exception:  # an XLA without that option: compile normally
+        cache[key] = lowered.compile()
+    return cache[key](*args)
+  return call
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(variant="infopower-nwj", dtype="float32"):
+  """(agent, jitted update, jitted act(..., explore)) shared by the tests: each compiles once."""
+  agent = agents.make(variant, OBS, A, compute_dtype=dtype, **agents.DEBUG_OVERRIDES)
+  acts = {e: fast_jit(functools.partial(agent.act, explore=e)) for e in (False, True)}
+  act = lambda *args, explore: acts[explore](*args)
+  return agent, fast_jit(agent.update), act
+
+
+def make_batch(seed=0, obs=None, reward=None):
+  k_obs, k_act, k_rew = jax.random.split(jax.random.PRNGKey(seed), 3)
+  first = jnp.zeros((B, T), bool).at[:, 0].set(True).at[1, 5].set(True)   # one episode boundary
+  action = jax.random.uniform(k_act, (B, T, A), minval=-1.0, maxval=1.0)
+  action = jnp.where(first[..., None], 0.0, action)
+  if obs is None:
+    obs = jax.random.randint(k_obs, (B, T) + OBS, 0, 256).astype(jnp.uint8)
+  else:
+    obs = jnp.full((B, T) + OBS, obs, jnp.uint8)
+  if reward is None:
+    reward = jax.random.normal(k_rew, (B, T))
+  reward = jnp.where(first, 0.0, jnp.broadcast_to(jnp.asarray(reward, jnp.float32), (B, T)))
+  return {"obs": obs, "action": action, "reward": reward, "first": first}
+
+
+def all_finite(tree):
+  return all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(tree))
+
+
+OBS_METRIC = {"nwj": "loss/nwj", "nce": "loss/nce", "ba": "loss/recon"}
+
+
+@pytest.mark.parametrize("variant", sorted(agents.VARIANTS))
+def test_every_variant_inits_updates_acts(variant):
+  agent, update, act = compiled(variant)
+  cfg = agent.config
+  ts = agent.init(jax.random.PRNGKey(0))
+  batch = make_batch()
+  ts2, m = update(ts, batch, jax.random.PRNGKey(1))
+  assert all_finite(m) and all_finite(ts2.params), {k: float(v) for k, v in m.items()}
+  assert int(ts2.step) == 1
+  for key in ("loss/model", "loss/kl", "loss/reward", "dual/lambda", "loss/actor", "loss/value"):
+    assert key in m, (key, sorted(m))
+  if cfg.obs_bound != "none":
+    assert OBS_METRIC[cfg.obs_bound] in m, sorted(m)
+  assert ("loss/inverse" in m) == cfg.empowerment_repr
+  assert ("behavior/empowerment" in m) == cfg.empowerment_policy
+  if not cfg.dual:
+    assert float(m["dual/lambda"]) == 1.0
+  else:   # C is far below c0 = 1000 at init: lambda rises
+    assert float(m["dual/lambda"]) > cfg.lambda_init
+  # Params changed everywhere they should.
+  for k in ("model", "actor", "value"):
+    diff = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), ts.params[k], ts2.params[k])
+    assert max(jax.tree.leaves(diff)) > 0, k
+  carry, action = act(ts2.params, agent.init_carry(), batch["obs"][0, 0], jnp.zeros(A), True,
+                      jax.random.PRNGKey(2), explore=True)
+  assert action.shape == (A,) and bool(jnp.all(jnp.abs(action) <= 1.0)), action
+  assert carry["deter"].shape == (cfg.deter,) and carry["stoch"].shape == (cfg.stoch,)
+  feats = agent.latents(ts2.params, batch)
+  assert feats.shape == (B, T, agent.feature_size) and all_finite(feats), feats.shape
+
+
+def test_act_explore_and_mode():
+  agent, update, act = compiled()
+  ts = agent.init(jax.random.PRNGKey(0))
+  obs = make_batch()["obs"][0, 0]
+  carry = agent.init_carry()
+  run = lambda seed, explore: act(ts.params, carry, obs, jnp.zeros(A), True,
+                                  jax.random.PRNGKey(seed), explore=explore)[1]
+  np.testing.assert_array_equal(run(0, False), run(1, False))       # mode: no randomness
+  a0, a1 = run(0, True), run(1, True)
+  assert not np.allclose(a0, a1) and bool(jnp.all(jnp.abs(a0) <= 1.0))
+  # `first` resets the carry: a used carry and a fresh one give the same action on a first step.
+  used, _ = act(ts.params, carry, obs, jnp.ones(A), False, jax.random.PRNGKey(3), explore=False)
+  np.testing.assert_allclose(
+      act(ts.params, used, obs, jnp.ones(A), True, jax.random.PRNGKey(4), explore=False)[1],
+      run(0, False), rtol=1e-5, atol=1e-6)
+
+
+def test_updates_lower_loss_on_fixed_batch():
+  agent, update, _ = compiled()
+  batch = make_batch(seed=3)
+  ts = agent.init(jax.random.PRNGKey(0))
+  # Hold lambda near 1 by setting c0 to about the initial C (c0 is a traced leaf: no recompile),
+  # and score the Lagrangian at lambda = 1 before and after, with the same noise.
+  _, m0 = update(ts, batch, jax.random.PRNGKey(0))
+  ts = ts.replace(c0=m0["constraint/C"])
+  loss_fn = fast_jit(lambda p, lam, c0: world_model.model_loss(
+      agent.nets, agent.config, p["model"], p["actor"], batch, lam, c0, jax.random.PRNGKey(9))[0])
+  before = float(loss_fn(ts.params, 1.0, ts.c0))
+  key = jax.random.PRNGKey(5)
+  for _ in range(25):
+    key, k = jax.random.split(key)
+    ts, m = update(ts, batch, k)
+  after = float(loss_fn(ts.params, 1.0, ts.c0))
+  assert after < before - 0.5, (before, after)
+  assert 0.5 < float(ts.lam) < 1.5, float(ts.lam)
+  assert float(m["loss/value"]) < float(m0["loss/value"]) or float(m["loss/value"]) < 1.0
+
+
+def test_dual_step_moves_lambda_the_right_way():
+  agent, update, _ = compiled()
+  ts = agent.init(jax.random.PRNGKey(0))
+  batch = make_batch()
+  violated, _ = update(ts.replace(c0=jnp.float32(1e4)), batch, jax.random.PRNGKey(1))
+  met, _ = update(ts.replace(c0=jnp.float32(-1e4)), batch, jax.random.PRNGKey(1))
+  slightly, _ = update(ts.replace(c0=jnp.float32(-500.0), lam=jnp.float32(2.0)), batch,
+                       jax.random.PRNGKey(1))
+  assert float(violated.lam) > float(ts.lam)       # C < c0: lambda rises
+  assert float(met.lam) == 0.0                     # C >> c0: lambda falls, projected onto >= 0
+  assert 0.0 < float(slightly.lam) < 2.0           # C > c0 by a few hundred nats: falls a little
+
+
+@pytest.mark.parametrize("pixel", [0, 255])
+def test_no_nan_at_uint8_extremes_and_zero_rewards(pixel):
+  agent, update, _ = compiled()
+  ts = agent.init(jax.random.PRNGKey(0))
+  batch = make_batch(obs=pixel, reward=0.0)
+  key = jax.random.PRNGKey(1)
+  for _ in range(3):
+    key, k = jax.random.split(key)
+    ts, m = update(ts, batch, k)
+    assert all_finite(m), {k: float(v) for k, v in m.items()}
+  assert all_finite(ts.params) and all_finite(ts.opt_state)
+
+
+def test_vmap_over_seeds_equals_separate_runs():
+  agent, update, _ = compiled()
+  batch = make_batch()
+  seeds = jnp.arange(3)
+  init_keys = jax.vmap(jax.random.PRNGKey)(seeds)
+  upd_keys = jax.vmap(lambda s: jax.random.PRNGKey(s + 10))(seeds)
+  ts_v = fast_jit(jax.vmap(agent.init))(init_keys)
+  ts_v, m_v = fast_jit(jax.vmap(agent.update, in_axes=(0, None, 0)))(ts_v, batch, upd_keys)
+  for i in range(3):
+    ts_i, m_i = update(agent.init(init_keys[i]), batch, upd_keys[i])
+    for a, b in zip(jax.tree.leaves(ts_i), jax.tree.leaves(jax.tree.map(lambda x: x[i], ts_v))):
+      np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)
+    for k in m_i:
+      np.testing.assert_allclose(float(m_i[k]), float(m_v[k][i]), rtol=2e-4, atol=2e-4, err_msg=k)
+
+
+def test_bfloat16_compute_matches_float32():
+  """Same params (f32 in both), fresh random inputs: losses of one update agree within 5% + 0.05
+  nats (bf16 keeps ~3 significant digits; errors add up over the T-step GRU scan)."""
+  f32, up32, _ = compiled()
+  b16, up16, _ = compiled(dtype="bfloat16")
+  ts = f32.init(jax.random.PRNGKey(7))
+  ts16 = b16.init(jax.random.PRNGKey(7))
+  for a, b in zip(jax.tree.leaves(ts.params), jax.tree.leaves(ts16.params)):
+    assert a.dtype == b.dtype == jnp.float32
+    np.testing.assert_array_equal(a, b)
+  batch = make_batch(seed=11)
+  _, m32 = up32(ts, batch, jax.random.PRNGKey(8))
+  _, m16 = up16(ts16, batch, jax.random.PRNGKey(8))
+  for k in ("loss/nwj", "loss/kl", "loss/reward", "loss/inverse", "constraint/C",
+            "loss/actor", "loss/value", "behavior/reward"):
+    tol = 0.05 * abs(float(m32[k])) + 0.05
+    assert abs(float(m16[k]) - float(m32[k])) <= tol, (k, float(m32[k]), float(m16[k]))
+
+
+def test_bad_inputs_raise_clear_errors():
+  agent, _, _ = compiled()
+  ts = agent.init(jax.random.PRNGKey(0))
+  batch = make_batch()
+  with pytest.raises(ValueError, match="obs.*dtype"):
+    agent.update(ts, dict(batch, obs=batch["obs"].astype(jnp.float32)), jax.random.PRNGKey(0))
+  with pytest.raises(ValueError, match="action.*shape"):
+    agent.update(ts, dict(batch, action=batch["action"][..., :1]), jax.random.PRNGKey(0))
+  with pytest.raises(ValueError, match="missing"):
+    agent.update(ts, {"obs": batch["obs"]}, jax.random.PRNGKey(0))
+  with pytest.raises(KeyError, match="unknown agent variant"):
+    agents.make("infopower-xyz", OBS, A)
+  with pytest.raises(TypeError, match="unknown AgentConfig fields"):
+    agents.make("dreamer", OBS, A, hiden=3)
+  with pytest.raises(ValueError, match="too small"):
+    agents.make("infopower-nwj", (16, 16, 3), A)   # paper's 4-conv encoder needs >= 46 px
+  with pytest.raises(ValueError, match="obs_bound"):
+    agents.AgentConfig(obs_bound="mine")
+
+
+def test_variants_match_the_paper_defaults():
+  cfg = agents.VARIANTS["infopower-nwj"]
+  assert cfg.encoder_channels == (32, 64, 128, 256) and cfg.encoder_kernel == 4
+  assert (cfg.deter, cfg.stoch, cfg.units, cfg.layers, cfg.critic_dim) == (200, 30, 300, 3, 200)
+  assert (cfg.horizon, cfg.lambda_, cfg.discount, cfg.c0) == (15, 0.95, 0.99, 1000.0)
+  assert (cfg.model_lr, cfg.actor_lr, cfg.value_lr, cfg.grad_clip) == (6e-4, 8e-5, 8e-5, 100.0)
+  assert set(agents.VARIANTS) == {"infopower-nwj", "infopower-nce", "infopower-nwj-nopolicy",
+                                  "dreamer", "c-dreamer", "nongenerative-dreamer", "inverse-only"}
+  assert agents.VARIANTS["dreamer"].obs_bound == "ba"
+  assert agents.VARIANTS["inverse-only"].obs_bound == "none"
+  assert not agents.VARIANTS["infopower-nwj-nopolicy"].empowerment_policy
+  assert agents.VARIANTS["infopower-nwj-nopolicy"].empowerment_repr
