@@ -61,6 +61,13 @@ def apply_hparams(agent_state, hparams: dict[str, jax.Array]):
 
 def make_train(cfg: config_lib.TrainConfig, env, eval_env, agent):
   """Returns (init_fn, iteration_fn, eval_fn) for one seed; all pure, jittable and vmappable."""
+  phases = make_phases(cfg, env, eval_env, agent)
+  return phases["init"], phases["iteration"], phases["eval"]
+
+
+def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
+  """init / iteration / eval, plus the iteration's two halves `updates` and `collect` (each
+  state -> (state, metrics), for timing them apart in scripts/bench_train.py)."""
   cfg.check()
   L = cfg.episode_len(env.episode_length)               # agent steps per episode
   K = cfg.envs_per_seed
@@ -104,21 +111,24 @@ def make_train(cfg: config_lib.TrainConfig, env, eval_env, agent):
                     env_steps=jnp.asarray(cfg.prefill_env_steps(env.episode_length), jnp.int32),
                     level=level)
 
-  def iteration_fn(state: RunState):
-    rng, k_upd, k_col = jax.random.split(state.rng, 3)
-
+  def run_updates(state: RunState, k_upd):
     def one_update(ts, key):
       k_sample, k_agent = jax.random.split(key)
       batch = replay.sample(state.replay, k_sample, cfg.batch_size, cfg.seq_len)
       return agent.update(ts, batch, k_agent)
 
     ts, ms = jax.lax.scan(one_update, state.agent, jax.random.split(k_upd, cfg.updates_per_iter))
-    metrics = {k: jnp.mean(v) for k, v in ms.items()}
+    return ts, {k: jnp.mean(v) for k, v in ms.items()}
 
+  def run_collect(state: RunState, ts, k_col):
     def explore_act(carry, obs, prev_action, first, key):
       return agent.act(ts.params, carry, obs, prev_action, first, key, explore=True)
+    return collect(explore_act, agent.init_carry(), k_col, state.level)
 
-    rows, train_return = collect(explore_act, agent.init_carry(), k_col, state.level)
+  def iteration_fn(state: RunState):
+    rng, k_upd, k_col = jax.random.split(state.rng, 3)
+    ts, metrics = run_updates(state, k_upd)
+    rows, train_return = run_collect(state, ts, k_col)
     metrics["train/return"] = train_return
     new = state.replace(agent=ts, replay=replay.insert(state.replay, rows), rng=rng,
                         iteration=state.iteration + 1, env_steps=state.env_steps + steps_per_iter)
@@ -128,7 +138,20 @@ def make_train(cfg: config_lib.TrainConfig, env, eval_env, agent):
     return evaluate.evaluate(cfg, eval_env, agent, state.agent.params,
                              jax.random.fold_in(state.rng, _EVAL_SALT), state.level, L)
 
-  return init_fn, iteration_fn, eval_fn
+  def updates_fn(state: RunState):
+    rng, k_upd = jax.random.split(state.rng)
+    ts, metrics = run_updates(state, k_upd)
+    return state.replace(agent=ts, rng=rng), metrics
+
+  def collect_fn(state: RunState):
+    rng, k_col = jax.random.split(state.rng)
+    rows, train_return = run_collect(state, state.agent, k_col)
+    new = state.replace(replay=replay.insert(state.replay, rows), rng=rng,
+                        env_steps=state.env_steps + steps_per_iter)
+    return new, {"train/return": train_return}
+
+  return {"init": init_fn, "iteration": iteration_fn, "eval": eval_fn, "updates": updates_fn,
+          "collect": collect_fn}
 
 
 def per_seed_hparams(cfg: config_lib.TrainConfig) -> dict[str, np.ndarray]:

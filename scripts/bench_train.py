@@ -1,0 +1,119 @@
+"""Training throughput: collection (env steps/s) and updates (updates/s) timed apart, per seed count,
+projected to wall-clock for 1M env steps under the paper's protocol (Algorithm 1: 7 prefill episodes,
+then per 1000 env steps 100 updates + one 500-agent-step episode).
+
+  python scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 8 --out results.json
+  python scripts/bench_train.py --preset debug --seeds 1 2 --repeats 1       # tiny, on CPU
+
+Sizes are flags (TrainConfig fields via --set KEY=VALUE, e.g. --set batch_size=8). Compilation is
+excluded (one warm-up call each); every timing blocks until ready. The paper reports about 4 hours
+per seed per 1M env steps on one V100 (appendix, implementation details).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mjx_infopower.train import config as config_lib  # noqa: E402
+from mjx_infopower.train import loop  # noqa: E402
+from mjx_infopower.train import program  # noqa: E402
+from mjx_infopower.train import sharding  # noqa: E402
+
+PAPER_HOURS_PER_SEED = 4.0
+
+
+def _time(fn, state, repeats):
+  state, m = fn(state)                    # warm-up (compile)
+  jax.block_until_ready((state, m))
+  t = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    state, m = fn(state)
+    jax.block_until_ready((state, m))
+    t.append(time.perf_counter() - t0)
+  return state, float(np.median(t))
+
+
+def bench(cfg, repeats):
+  env, eval_env = loop.make_env(cfg, "train"), loop.make_env(cfg, "test")
+  agent = loop.make_agent(cfg, env)
+  ph = program.make_phases(cfg, env, eval_env, agent)
+  mesh = sharding.make_mesh(cfg.seeds)
+  sh = sharding.seed_sharding(mesh)
+  state = sharding.jit_seeds(ph["init"], mesh)(sharding.put(program.seed_keys(cfg), sh),
+                                               sharding.put(program.per_seed_hparams(cfg), sh))
+  state, t_upd = _time(sharding.jit_seeds(ph["updates"], mesh, donate=True), state, repeats)
+  state, t_col = _time(sharding.jit_seeds(ph["collect"], mesh, donate=True), state, repeats)
+  L = env.episode_length
+  env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
+  iters = cfg.num_iterations(L)
+  # projection for the full run: prefill is collection at random actions (~ the same cost as collect)
+  total_s = iters * (t_upd + t_col) + cfg.prefill_rounds() * t_col
+  return {
+      "task": cfg.task, "variant": cfg.variant, "distractor": cfg.distractor, "seeds": cfg.seeds,
+      "devices": int(mesh.devices.size), "platform": jax.devices()[0].platform,
+      "device_kind": jax.devices()[0].device_kind,
+      "collect_s_per_iteration": t_col, "updates_s_per_iteration": t_upd,
+      "env_steps_per_s_per_seed": env_steps_it / t_col,
+      "env_steps_per_s_total": env_steps_it * cfg.seeds / t_col,
+      "updates_per_s_per_seed": cfg.updates_per_iter / t_upd,
+      "updates_per_s_total": cfg.updates_per_iter * cfg.seeds / t_upd,
+      "collect_fraction": t_col / (t_col + t_upd),
+      "env_steps": cfg.env_steps, "iterations": iters,
+      "projected_minutes": total_s / 60,
+      "projected_minutes_for_1M_env_steps": total_s / 60 * 1_000_000 / cfg.env_steps,
+      "paper_minutes_per_seed_1M_V100": PAPER_HOURS_PER_SEED * 60,
+  }
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--preset", default=None, choices=sorted(config_lib.PRESETS))
+  p.add_argument("--task", default=None)
+  p.add_argument("--variant", default=None)
+  p.add_argument("--distractor", default=None)
+  p.add_argument("--seeds", type=int, nargs="+", default=[1, 8])
+  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                 help="any TrainConfig field (JSON value), e.g. batch_size=8")
+  p.add_argument("--repeats", type=int, default=3)
+  p.add_argument("--out", default="results.json")
+  args = p.parse_args(argv)
+  over = {k: v for k, v in (("task", args.task), ("variant", args.variant),
+                            ("distractor", args.distractor)) if v is not None}
+  for item in args.set:
+    k, v = item.split("=", 1)
+    try:
+      over[k] = json.loads(v)
+    except json.JSONDecodeError:
+      over[k] = v
+  rows = []
+  for n in args.seeds:
+    cfg = config_lib.load(args.preset, **{**over, "seeds": n})
+    rows.append(bench(cfg, args.repeats))
+    r = rows[-1]
+    print(f"seeds {n}: collect {r['collect_s_per_iteration']:.3f}s/it, updates {r['updates_s_per_iteration']:.3f}s/it",
+          flush=True)
+  hdr = ("seeds", "dev", "env st/s/seed", "env st/s total", "upd/s/seed", "upd/s total", "collect %",
+         "min per 1M (proj.)", "paper min/seed/1M")
+  print("| " + " | ".join(hdr) + " |\n|" + "---|" * len(hdr))
+  for r in rows:
+    print(f"| {r['seeds']} | {r['devices']} {r['platform']} | {r['env_steps_per_s_per_seed']:.1f} | "
+          f"{r['env_steps_per_s_total']:.1f} | {r['updates_per_s_per_seed']:.2f} | {r['updates_per_s_total']:.2f} | "
+          f"{100 * r['collect_fraction']:.0f} | {r['projected_minutes_for_1M_env_steps']:.1f} | "
+          f"{r['paper_minutes_per_seed_1M_V100']:.0f} |")
+  with open(args.out, "w") as f:
+    json.dump({"device": str(jax.devices()[0]), "results": rows}, f, indent=1)
+  print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+  main()
