@@ -25,8 +25,9 @@ NAMES = {PLANE: "plane", 1: "hfield", SPHERE: "sphere", CAPSULE: "capsule",
          ELLIPSOID: "ellipsoid", CYLINDER: "cylinder", BOX: "box", 7: "mesh", 8: "sdf"}
 
 
-def _dot(a, b):
-  return jnp.sum(a * b, axis=-1)
+def dot3(a, b):
+  """Explicit component sum (not a reduction): keeps XLA's elementwise fusion in one loop."""
+  return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
 def _first_root(a, b, c):
@@ -52,69 +53,72 @@ def hit_plane(o, d, size):
 
 def hit_sphere(o, d, size):
   r = size[..., 0]
-  return _first_root(_dot(d, d), _dot(o, d), _dot(o, o) - r * r)
+  return _first_root(dot3(d, d), dot3(o, d), dot3(o, o) - r * r)
 
 
 def hit_ellipsoid(o, d, size):
   """Scales space so the ellipsoid is the unit sphere; t is unchanged by the scaling."""
   os_, ds = o / size, d / size
-  return _first_root(_dot(ds, ds), _dot(os_, ds), _dot(os_, os_) - 1.0)
+  return _first_root(dot3(ds, ds), dot3(os_, ds), dot3(os_, os_) - 1.0)
 
 
-def _hit_side(o, d, r, h):
-  """Infinite cylinder x^2+y^2=r^2 along z, kept where |z| <= h."""
-  a = d[..., 0] ** 2 + d[..., 1] ** 2
+def _near_side(o, d, r):
+  """Near root t of the infinite cylinder x^2+y^2=r^2 around z, and whether the ray meets it.
+
+  A ray parallel to the axis gives t -> -inf with the sign of z(t) telling which end it comes
+  from, which is what the cap tests below need."""
+  a = jnp.maximum(d[..., 0] ** 2 + d[..., 1] ** 2, 1e-12)
   b = o[..., 0] * d[..., 0] + o[..., 1] * d[..., 1]
   c = o[..., 0] ** 2 + o[..., 1] ** 2 - r * r
   disc = b * b - a * c
-  sq = jnp.sqrt(jnp.maximum(disc, 0.0))
-  a_safe = jnp.where(a > 1e-12, a, 1.0)
-  ok = (disc >= 0.0) & (a > 1e-12)
-  best = jnp.full(jnp.shape(b), INF)
-  for t in ((-b + sq) / a_safe, (-b - sq) / a_safe):  # far root first, near root wins
-    z = o[..., 2] + t * d[..., 2]
-    best = jnp.where(ok & (t > EPS) & (jnp.abs(z) <= h), t, best)
-  return best
-
-
-def _hit_sphere_at(o, d, center_z, r):
-  oc = o - jnp.stack([jnp.zeros_like(center_z), jnp.zeros_like(center_z), center_z], axis=-1)
-  return _first_root(_dot(d, d), _dot(oc, d), _dot(oc, oc) - r * r)
+  t = (-b - jnp.sqrt(jnp.maximum(disc, 0.0))) / a
+  return t, disc >= 0.0
 
 
 def hit_capsule(o, d, size):
+  """One cylinder quadratic, then one sphere at the end the ray comes from (Quilez's capsule):
+  valid for origins outside the capsule, which camera and shadow rays are."""
   r, h = size[..., 0], size[..., 1]
-  t = _hit_side(o, d, r, h)
-  t = jnp.minimum(t, _hit_sphere_at(o, d, h, r))
-  return jnp.minimum(t, _hit_sphere_at(o, d, -h, r))
+  t_side, meets = _near_side(o, d, r)
+  z = o[..., 2] + t_side * d[..., 2]
+  body = meets & (jnp.abs(z) <= h) & (t_side > EPS)
+  end = jnp.where(z > 0.0, h, -h)
+  ocz = o[..., 2] - end
+  b = o[..., 0] * d[..., 0] + o[..., 1] * d[..., 1] + ocz * d[..., 2]
+  c = o[..., 0] ** 2 + o[..., 1] ** 2 + ocz * ocz - r * r
+  t_cap = _first_root(dot3(d, d), b, c)
+  return jnp.where(body, t_side, jnp.where(meets & (jnp.abs(z) > h), t_cap, INF))
 
 
 def hit_cylinder(o, d, size):
+  """Side quadratic, else the flat cap on the side the ray comes from."""
   r, h = size[..., 0], size[..., 1]
-  t = _hit_side(o, d, r, h)
+  t_side, meets = _near_side(o, d, r)
+  z = o[..., 2] + t_side * d[..., 2]
+  body = meets & (jnp.abs(z) <= h) & (t_side > EPS)
   dz = jnp.where(jnp.abs(d[..., 2]) > 1e-12, d[..., 2], 1e-12)
-  for zc in (h, -h):
-    tc = (zc - o[..., 2]) / dz
-    x = o[..., 0] + tc * d[..., 0]
-    y = o[..., 1] + tc * d[..., 1]
-    ok = (tc > EPS) & (x * x + y * y <= r * r)
-    t = jnp.minimum(t, jnp.where(ok, tc, INF))
-  return t
+  t_cap = (jnp.where(z > 0.0, h, -h) - o[..., 2]) / dz
+  x = o[..., 0] + t_cap * d[..., 0]
+  y = o[..., 1] + t_cap * d[..., 1]
+  cap = meets & (jnp.abs(z) > h) & (t_cap > EPS) & (x * x + y * y <= r * r)
+  return jnp.where(body, t_side, jnp.where(cap, t_cap, INF))
 
 
 def hit_box(o, d, size):
   """Slab method."""
-  dsafe = jnp.where(jnp.abs(d) > 1e-12, d, 1e-12)
-  t1 = (-size - o) / dsafe
-  t2 = (size - o) / dsafe
-  tnear = jnp.max(jnp.minimum(t1, t2), axis=-1)
-  tfar = jnp.min(jnp.maximum(t1, t2), axis=-1)
+  tnear, tfar = -INF, INF
+  for i in range(3):  # slabs, one axis at a time (elementwise, no reductions)
+    inv = 1.0 / jnp.where(jnp.abs(d[..., i]) > 1e-12, d[..., i], 1e-12)
+    t1 = (-size[..., i] - o[..., i]) * inv
+    t2 = (size[..., i] - o[..., i]) * inv
+    tnear = jnp.maximum(tnear, jnp.minimum(t1, t2))
+    tfar = jnp.minimum(tfar, jnp.maximum(t1, t2))
   t = jnp.where(tnear > EPS, tnear, tfar)
   return jnp.where((tnear <= tfar) & (t > EPS), t, INF)
 
 
 def _unit(v):
-  return v / jnp.maximum(jnp.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+  return v / jnp.maximum(jnp.sqrt(dot3(v, v)), 1e-12)[..., None]
 
 
 def normal_plane(p, size):

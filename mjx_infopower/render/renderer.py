@@ -16,6 +16,7 @@ and height-field geoms have no intersector: a visible one raises a clear error.
 import dataclasses
 from typing import Callable
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -50,32 +51,84 @@ def camera_rays(fovy_deg: float, height: int, width: int) -> np.ndarray:
   return (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(np.float32)
 
 
-def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs):
-  """Ray parameters t [P, N] of every ray against every primitive (+inf on a miss).
+def _min_argmin(t):
+  """(min, argmin) over axis 1 of t [P, n] in one variadic reduction (fuses with its producer)."""
+  idx = jax.lax.broadcasted_iota(jnp.int32, t.shape, 1)
+
+  def pick(a, b):
+    (ta, ia), (tb, ib) = a, b
+    first = (ta < tb) | ((ta == tb) & (ia < ib))
+    return jnp.where(first, ta, tb), jnp.where(first, ia, ib)
+
+  return jax.lax.reduce((t, idx), (jnp.array(jnp.inf, t.dtype), jnp.array(0, jnp.int32)), pick,
+                        (1,))
+
+
+def _local_rays(mat, pos, origins, dirs, a, b):
+  """Ray origins and directions in the frames of primitives a:b: [1 or P, n, 3], [P, n, 3]."""
+  m, p = mat[a:b], pos[a:b]
+  if origins.ndim == 1:
+    o_loc = jnp.einsum("nji,nj->ni", m, origins[None] - p)[None]
+  else:
+    rel = origins[:, None] - p[None]                                   # [P, n, 3]
+    o_loc = jnp.stack([sum(rel[..., j] * m[None, :, j, i] for j in range(3)) for i in range(3)], -1)
+  # R^T d written as broadcast multiply-adds, not a dot: XLA fuses it into the intersector
+  d_loc = jnp.stack([sum(dirs[:, None, j] * m[None, :, j, i] for j in range(3)) for i in range(3)], -1)
+  return o_loc, d_loc
+
+
+def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=None):
+  """Nearest hit of every ray: t [P] (+inf on a miss) and primitive index [P].
 
   pos [N,3], mat [N,3,3], size [N,3] primitive poses and sizes; origins [3] (one shared origin,
-  the camera: cheaper) or [P,3]; dirs [P,3] world directions.
+  the camera: cheaper) or [P,3]; dirs [P,3] world directions; hits outside [t_lo, t_hi] ([P]
+  each, optional) are ignored. Each type's intersector runs on its own primitives and is reduced
+  right away, so no [P, N] array needs to exist in memory.
   """
-  n = pos.shape[0]
-  if origins.ndim == 1:
-    o_loc = jnp.einsum("nji,nj->ni", mat, origins[None] - pos)[None]   # [1, N, 3]
-  else:
-    o_loc = jnp.einsum("nji,pnj->pni", mat, origins[:, None] - pos[None])  # [P, N, 3]
-  d_loc = jnp.einsum("nji,pj->pni", mat, dirs)                           # [P, N, 3]
-  parts = [intersect.HIT[typ](o_loc[:, a:b], d_loc[:, a:b], size[a:b]) for typ, a, b in sc.slices]
-  t = jnp.concatenate(parts, axis=1)
-  t = jnp.broadcast_to(t, (dirs.shape[0], n))
-  return t, o_loc, d_loc
+  n_rays = dirs.shape[0]
+  origins, dirs = jax.lax.optimization_barrier((origins, dirs))  # see `occluded`
+  best_t = jnp.full((n_rays,), jnp.inf, dirs.dtype)
+  best_i = jnp.zeros((n_rays,), jnp.int32)
+  for typ, a, b in sc.slices:
+    o_loc, d_loc = _local_rays(mat, pos, origins, dirs, a, b)
+    t = intersect.HIT[typ](o_loc, d_loc, size[a:b])
+    t = jnp.broadcast_to(t, (n_rays, b - a))
+    if t_lo is not None:
+      t = jnp.where((t >= t_lo[:, None]) & (t <= t_hi[:, None]), t, jnp.inf)
+    t_min, i_min = _min_argmin(t)
+    closer = t_min < best_t
+    best_t = jnp.where(closer, t_min, best_t)
+    best_i = jnp.where(closer, i_min + a, best_i)
+  return best_t, best_i
 
 
-def _normals(sc, obj, p_loc, mat_sel, size_sel):
-  """World unit normals [P,3] of each pixel's hit on primitive obj [P] at local point p_loc."""
-  size = size_sel
-  typ = jnp.asarray(sc.type)[obj]
+def occluded(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t):
+  """bool [P]: whether anything lies on each ray before max_t [P] (shadow rays)."""
+  out = jnp.zeros(dirs.shape[:1], bool)
+  # materialise the per-pixel inputs: without the barrier XLA fuses (and so recomputes) the whole
+  # shading chain that produced them inside the [P, n] loops below
+  origins, dirs, max_t = jax.lax.optimization_barrier((origins, dirs, max_t))
+  for typ, a, b in sc.slices:
+    o_loc, d_loc = _local_rays(mat, pos, origins, dirs, a, b)
+    t = intersect.HIT[typ](o_loc, d_loc, size[a:b])
+    out = out | jnp.any(t < max_t[:, None], axis=1)
+  return out
+
+
+def _normals(sc, typ, p_loc, mat_sel, size):
+  """World unit normals [P,3] of each pixel's hit, on a primitive of type typ [P] with rotation
+  mat_sel [P,3,3] and size [P,3], at local point p_loc [P,3]."""
   n_loc = jnp.zeros_like(p_loc)
   for t in {s[0] for s in sc.slices}:
     n_loc = jnp.where((typ == t)[:, None], intersect.NORMAL[t](p_loc, size), n_loc)
-  return jnp.einsum("pij,pj->pi", mat_sel, n_loc)
+  return _matvec(mat_sel, n_loc)
+
+
+def _matvec(m, v, transpose=False):
+  """Batched 3x3 @ 3-vector as multiply-adds (tiny dots fuse badly on CPU): [P,3,3], [P,3]."""
+  if transpose:
+    m = jnp.swapaxes(m, -1, -2)
+  return jnp.stack([sum(m[..., i, j] * v[..., j] for j in range(3)) for i in range(3)], -1)
 
 
 def pose(mx, d):
@@ -109,12 +162,14 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   znear = float(mj_model.vis.map.znear * mj_model.stat.extent)
   zfar = float(mj_model.vis.map.zfar * mj_model.stat.extent)
   depth_per_t = -rays_cam[:, 2]                                            # [P]
+  t_lo, t_hi = znear / depth_per_t, zfar / depth_per_t                     # clip planes, as t
   pixel_angle = float(2.0 * np.tan(np.deg2rad(mj_model.cam_fovy[camera]) / 2.0) / height)
   rigid = slice(0, sc.n_rigid)
   gather = np.where(sc.source[rigid] == 0, sc.src_id[rigid], sc.ngeom + sc.src_id[rigid])
   gather = gather.astype(np.int32)
   P, N = height * width, sc.type.shape[0]
   has_tendons = sc.tendons.num_segments > 0
+  table = scene_lib.attribute_table(sc)
 
   def render(data):
     pos = jnp.concatenate([data.geom_xpos, data.site_xpos], axis=0)[gather]     # [n_rigid, 3]
@@ -130,40 +185,42 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     cam_pos = data.cam_xpos[camera]
     cam_mat = data.cam_xmat[camera].reshape(3, 3)
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
-    t, o_loc, d_loc = trace(sc, pos, mat, size, cam_pos, dirs)
-    assert t.shape == (P, N), (t.shape, (P, N))
-    depth = t * depth_per_t[:, None]
-    t = jnp.where((depth >= znear) & (depth <= zfar), t, jnp.inf)
-    obj = jnp.argmin(t, axis=1)                                                 # [P]
-    t_hit = jnp.take_along_axis(t, obj[:, None], axis=1)[:, 0]
+    t_hit, obj = trace(sc, pos, mat, size, cam_pos, dirs, t_lo, t_hi)           # [P], [P]
+    assert t_hit.shape == (P,) and obj.shape == (P,), (t_hit.shape, obj.shape, P)
     hit = jnp.isfinite(t_hit)
     t_hit = jnp.where(hit, t_hit, 0.0)
-    d_sel = jnp.take_along_axis(d_loc, obj[:, None, None], axis=1)[:, 0]        # [P, 3]
-    p_loc = o_loc[0][obj] + t_hit[:, None] * d_sel
-    normal = _normals(sc, obj, p_loc, mat[obj], size[obj])
-    normal = jnp.where(jnp.sum(normal * dirs, -1, keepdims=True) > 0.0, -normal, normal)
+    # one row gather each for the hit primitive's pose and its looks
+    dyn = jnp.concatenate([pos, mat.reshape(N, 9), size], axis=1)[obj]          # [P, 15]
+    pos_sel, mat_sel, size_sel = dyn[:, :3], dyn[:, 3:12].reshape(P, 3, 3), dyn[:, 12:]
+    row = jnp.asarray(table)[obj]                                               # [P, 18]
+    dyn, row = jax.lax.optimization_barrier((dyn, row))  # gather once, not once per use
+    attr = {k: row[:, sl] for k, sl in scene_lib.COLUMNS.items()}
     point = cam_pos + t_hit[:, None] * dirs
+    p_loc = _matvec(mat_sel, point - pos_sel, transpose=True)                   # [P, 3]
+    normal = _normals(sc, attr["type"][:, 0].astype(jnp.int32), p_loc, mat_sel, size_sel)
+    n_dot_d = intersect.dot3(normal, dirs)
+    normal = jnp.where(n_dot_d[:, None] > 0.0, -normal, normal)
+    normal, point, p_loc = jax.lax.optimization_barrier((normal, point, p_loc))
 
-    base = jnp.asarray(sc.rgb)[obj]
+    base = attr["rgb"]
     if has_tendons:  # a tendon at its length limit takes MuJoCo's constraint colour
       limit = jnp.concatenate([jnp.zeros(sc.n_rigid, bool), taut])[obj]
       base = jnp.where(limit[:, None], jnp.asarray(sc.tendons.limit_rgb), base)
-    textured = jnp.asarray(sc.tex_id)[obj] >= 0
     if np.any(sc.tex_id >= 0):
-      cos_inc = jnp.maximum(jnp.abs(jnp.sum(normal * dirs, -1)), 0.05)
+      textured = attr["tex_id"][:, 0] >= 0
+      cos_inc = jnp.maximum(jnp.abs(n_dot_d), 0.05)
       footprint = t_hit * pixel_angle / cos_inc
-      texel = shading.plane_texture(sc, obj, p_loc, footprint, size[obj])
+      texel = shading.plane_texture(sc, attr, p_loc, footprint, size_sel)
       base = jnp.where(textured[:, None], base * texel, base)
 
-    def occluded(origins, to_light, max_t):
-      ts, _, _ = trace(sc, pos, mat, size, origins, to_light)
-      return jnp.any(ts < max_t[:, None], axis=1)
+    def shadow(origins, to_light, max_t):
+      return occluded(sc, pos, mat, size, origins, to_light, max_t)
 
-    color = shading.shade(sc, lights, data, base, normal, point, dirs, obj,
-                          occluded if shadows else None)
+    color = shading.shade(lights, data, attr, base, normal, point, dirs,
+                          shadow if shadows else None)
     color = jnp.where(hit[:, None], color, shading.sky(sc, dirs))
     rgb = jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8)
-    seg = jnp.where(hit, jnp.asarray(sc.seg_id)[obj], -1).astype(jnp.int32)
+    seg = jnp.where(hit, attr["seg_id"][:, 0].astype(jnp.int32), -1)
     return {"rgb": rgb.reshape(height, width, 3), "segmentation": seg.reshape(height, width)}
 
   return Renderer(render=render, camera=int(camera), height=int(height), width=int(width),

@@ -217,6 +217,27 @@ def make_scene(m: mujoco.MjModel) -> Scene:
   )
 
 
+# Columns of `attribute_table`: per-object looks gathered once per pixel.
+COLUMNS = {"rgb": slice(0, 3), "specular": slice(3, 4), "shininess": slice(4, 5),
+           "emission": slice(5, 6), "reflectance": slice(6, 7), "tex_id": slice(7, 8),
+           "texrepeat": slice(8, 10), "texuniform": slice(10, 11), "tex_hw": slice(11, 13),
+           "seg_id": slice(13, 14), "type": slice(14, 15), "tex_mean": slice(15, 18)}
+
+
+def attribute_table(sc: Scene) -> np.ndarray:
+  """f32 [N, 18]: every static per-object attribute in one table (ids are exact in float32), so
+  a pixel's looks cost one row gather instead of one gather per attribute."""
+  tex = np.maximum(sc.tex_id, 0)
+  means = sc.textures.mean(axis=(1, 2))[tex] * (sc.tex_id >= 0)[:, None]
+  cols = [sc.rgb, sc.specular[:, None], sc.shininess[:, None], sc.emission[:, None],
+          sc.reflectance[:, None], sc.tex_id[:, None], sc.texrepeat, sc.texuniform[:, None],
+          sc.tex_shape[tex], sc.seg_id[:, None], sc.type[:, None], means]
+  table = np.concatenate([np.asarray(c, np.float32).reshape(len(sc.type), -1) for c in cols], 1)
+  assert table.shape == (len(sc.type), 18), table.shape
+  assert np.abs(sc.seg_id).max(initial=0) < 2 ** 24
+  return table
+
+
 def make_lights(m: mujoco.MjModel) -> Lights:
   """Reads the active model lights and the headlight."""
   act = np.nonzero(np.asarray(m.light_active, bool))[0] if m.nlight else np.zeros(0, int)

@@ -10,6 +10,7 @@ shadow-casting light (cost: one more pixels x objects pass per light).
 import jax.numpy as jnp
 
 from mjx_infopower.render import scene as scene_lib
+from mjx_infopower.render.intersect import dot3
 
 
 def light_poses(lights: scene_lib.Lights, data):
@@ -38,30 +39,28 @@ def light_poses(lights: scene_lib.Lights, data):
   return pos, dir_
 
 
-def plane_texture(sc: scene_lib.Scene, obj, p_local, footprint, size):
+def plane_texture(sc: scene_lib.Scene, attr, p_local, footprint, size):
   """Samples each pixel's plane texture at local point p_local [P,3], repeating, with a cheap
   mipmap stand-in: the nearest texel is blended toward the texture's mean colour as the pixel's
-  footprint on the plane (metres, [P]) covers more texels.
+  footprint on the plane (metres, [P]) covers more texels. attr: per-pixel attribute columns
+  (scene.COLUMNS); size [P,3] plane sizes.
 
   Mapping measured against MuJoCo's renderer: the texture starts at the plane's (-x, +y) corner;
   with texuniform one repeat spans 2 / texrepeat metres, else the plane is covered texrepeat times.
   """
-  rep = jnp.asarray(sc.texrepeat)[obj]
-  uniform = jnp.asarray(sc.texuniform)[obj]
-  tex = jnp.maximum(jnp.asarray(sc.tex_id)[obj], 0)
-  th = jnp.asarray(sc.tex_shape)[tex, 0]
-  tw = jnp.asarray(sc.tex_shape)[tex, 1]
-  extent = jnp.where(uniform[:, None], 2.0, 2.0 * jnp.maximum(size[:, :2], 1e-6))  # metres/repeat
-  uv = jnp.stack([p_local[:, 0] + size[:, 0], size[:, 1] - p_local[:, 1]], -1) * rep / extent
-  frac = uv - jnp.floor(uv)
-  col = jnp.clip((frac[:, 0] * tw).astype(jnp.int32), 0, tw - 1)
-  row = jnp.clip((frac[:, 1] * th).astype(jnp.int32), 0, th - 1)
-  textures = jnp.asarray(sc.textures)
-  texel = textures[tex, row, col]
-  mean = jnp.asarray(sc.textures.mean(axis=(1, 2)))[tex]
-  texels_per_px = footprint * jnp.max(rep / extent, -1) * tw
+  rep = attr["texrepeat"]
+  uniform = attr["texuniform"] > 0.5
+  tex = jnp.maximum(attr["tex_id"][:, 0], 0).astype(jnp.int32)
+  th, tw = attr["tex_hw"][:, 0], attr["tex_hw"][:, 1]
+  extent = jnp.where(uniform, 2.0, 2.0 * jnp.maximum(size[:, :2], 1e-6))  # metres per repeat
+  u = (p_local[:, 0] + size[:, 0]) * rep[:, 0] / extent[:, 0]
+  v = (size[:, 1] - p_local[:, 1]) * rep[:, 1] / extent[:, 1]
+  col = jnp.clip(((u - jnp.floor(u)) * tw).astype(jnp.int32), 0, tw.astype(jnp.int32) - 1)
+  row = jnp.clip(((v - jnp.floor(v)) * th).astype(jnp.int32), 0, th.astype(jnp.int32) - 1)
+  texel = jnp.asarray(sc.textures)[tex, row, col]
+  texels_per_px = footprint * jnp.maximum(rep[:, 0] / extent[:, 0], rep[:, 1] / extent[:, 1]) * tw
   blend = jnp.clip(jnp.log2(jnp.maximum(texels_per_px, 1.0)) / jnp.log2(tw / 2.0), 0.0, 1.0)
-  return texel * (1.0 - blend[:, None]) + mean * blend[:, None]
+  return texel * (1.0 - blend[:, None]) + attr["tex_mean"] * blend[:, None]
 
 
 def sky(sc: scene_lib.Scene, dirs):
@@ -75,19 +74,19 @@ def sky(sc: scene_lib.Scene, dirs):
   return lut[i0] * (1.0 - w) + lut[i0 + 1] * w
 
 
-def shade(sc, lights, data, base, normal, point, view_dir, obj, occluded_fn):
+def shade(lights, data, attr, base, normal, point, view_dir, occluded_fn):
   """Lit colour [P,3] of hit points.
 
-  base: [P,3] surface colour; normal: [P,3] unit world normal facing the camera; point: [P,3]
-  world hit points; view_dir: [P,3] unit ray directions; obj: [P] object index;
-  occluded_fn(origins [P,3], dirs [P,3], max_t [P]) -> bool [P] or None for no shadows.
+  attr: per-pixel attribute columns (scene.COLUMNS); base: [P,3] surface colour; normal: [P,3]
+  unit world normal facing the camera; point: [P,3] world hit points; view_dir: [P,3] unit ray
+  directions; occluded_fn(origins [P,3], dirs [P,3], max_t [P]) -> bool [P], or None: no shadows.
   """
-  spec = jnp.asarray(sc.specular)[obj][:, None]
-  expo = 128.0 * jnp.asarray(sc.shininess)[obj][:, None]
-  emis = jnp.asarray(sc.emission)[obj][:, None]
+  spec = attr["specular"]
+  expo = 128.0 * attr["shininess"]
+  emis = attr["emission"]
   to_eye = -view_dir
   # headlight: directional, shining along the view direction
-  ndl = jnp.maximum(jnp.sum(normal * to_eye, -1, keepdims=True), 0.0)
+  ndl = jnp.maximum(dot3(normal, to_eye), 0.0)[:, None]
   color = base * (emis + lights.head_ambient + lights.head_diffuse * ndl)
   color = color + lights.head_specular * spec * ndl ** expo
   if lights.mode.shape[0]:
@@ -99,22 +98,21 @@ def shade(sc, lights, data, base, normal, point, view_dir, obj, occluded_fn):
         factor = jnp.ones(point.shape[:1] + (1,))
       else:
         d = lpos[k] - point
-        dist = jnp.linalg.norm(d, axis=-1)
+        dist = jnp.sqrt(dot3(d, d))
         to_l = d / jnp.maximum(dist, 1e-9)[:, None]
-        cos_a = jnp.sum(-to_l * ldir[k], -1)
+        cos_a = -dot3(to_l, ldir[k])
         spot = jnp.where(cos_a >= lights.cos_cutoff[k],
                          jnp.maximum(cos_a, 0.0) ** lights.exponent[k], 0.0)
         att = lights.attenuation[k]
         factor = (spot / (att[0] + att[1] * dist + att[2] * dist * dist))[:, None]
-      ndl = jnp.maximum(jnp.sum(normal * to_l, -1, keepdims=True), 0.0)
+      ndl = jnp.maximum(dot3(normal, to_l), 0.0)[:, None]
       half = to_l + to_eye
-      half = half / jnp.maximum(jnp.linalg.norm(half, axis=-1, keepdims=True), 1e-9)
-      ndh = jnp.maximum(jnp.sum(normal * half, -1, keepdims=True), 0.0)
+      half = half / jnp.maximum(jnp.sqrt(dot3(half, half)), 1e-9)[:, None]
+      ndh = jnp.maximum(dot3(normal, half), 0.0)[:, None]
       lit = factor * (lights.diffuse[k] * base * ndl + lights.specular[k] * spec * ndh ** expo)
       lit = jnp.where(ndl > 0.0, lit, 0.0)
       if occluded_fn is not None and lights.castshadow[k]:
         shadowed = occluded_fn(point + 1e-4 * normal, to_l, dist)
         lit = jnp.where(shadowed[:, None], 0.0, lit)
       color = color + lights.ambient[k] * base + lit
-  refl = jnp.asarray(sc.reflectance)[obj][:, None]
-  return color * (1.0 - refl)
+  return color * (1.0 - attr["reflectance"])

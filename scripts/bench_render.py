@@ -1,0 +1,86 @@
+"""Frames per second of the JAX renderer alone (jit(vmap(render)) on posed mjx.Data), CPU or GPU.
+
+    PYTHONPATH=. .venv/bin/python scripts/bench_render.py --task walker-walk --batch 1 64 \
+        --size 64 --out results.json
+
+Prints a table (task, batch, shadows, compile s, frames/s, ms per batch) and writes it as JSON.
+States are random joint configurations posed by MuJoCo; the timing excludes physics.
+"""
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from mjx_infopower import render
+from mjx_infopower.render import reference
+
+_POSE = ("xpos", "xmat", "subtree_com", "geom_xpos", "geom_xmat", "site_xpos", "site_xmat",
+         "cam_xpos", "cam_xmat")
+
+
+def posed_batch(m, batch, seed=0):
+  """A template mjx.Data and a dict of pose fields [B, ...] of `batch` random states."""
+  d = mujoco.MjData(m)
+  states = reference.random_states(m, min(batch, 32), seed=seed, rollout_steps=5)
+  fields = {k: [] for k in _POSE}
+  for i in range(batch):
+    d.qpos[:], d.qvel[:] = states[i % len(states)]
+    mujoco.mj_forward(m, d)
+    for k in _POSE:
+      x = np.array(getattr(d, k), np.float32)
+      fields[k].append(x.reshape(-1, 3, 3) if k.endswith("xmat") else x)
+  return mjx.put_data(m, d, impl="jax"), {k: jnp.asarray(np.stack(v)) for k, v in fields.items()}
+
+
+def bench(m, camera, batch, size, shadows, iters):
+  renderer = render.make_renderer(m, camera=camera, height=size, width=size, shadows=shadows)
+  template, fields = posed_batch(m, batch)
+  fn = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))
+  t0 = time.perf_counter()
+  compiled = fn.lower(fields).compile()
+  compile_s = time.perf_counter() - t0
+  jax.block_until_ready(compiled(fields))
+  t0 = time.perf_counter()
+  for _ in range(iters):
+    out = compiled(fields)
+  jax.block_until_ready(out)
+  dt = (time.perf_counter() - t0) / iters
+  return {"batch": batch, "size": size, "shadows": shadows, "compile_s": compile_s,
+          "fps": batch / dt, "ms_per_batch": 1e3 * dt}
+
+
+def main():
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--task", default="walker-walk")
+  p.add_argument("--batch", type=int, nargs="+", default=[1, 64])
+  p.add_argument("--size", type=int, default=64)
+  p.add_argument("--iters", type=int, default=5)
+  p.add_argument("--shadows", choices=["on", "off", "both"], default="both")
+  p.add_argument("--out", default=None)
+  args = p.parse_args()
+  m = reference.load_model(args.task)
+  camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
+  shadow_opts = {"on": [True], "off": [False], "both": [True, False]}[args.shadows]
+  rows = []
+  print(f"device: {jax.devices()[0].device_kind}")
+  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'compile s':>11}{'frames/s':>12}{'ms/batch':>10}")
+  for shadows in shadow_opts:
+    for b in args.batch:
+      r = dict(task=args.task, device=jax.devices()[0].device_kind,
+               **bench(m, camera, b, args.size, shadows, args.iters))
+      rows.append(r)
+      print(f"{args.task:<18}{b:>7}{str(shadows):>9}{r['compile_s']:>11.1f}{r['fps']:>12.1f}"
+            f"{r['ms_per_batch']:>10.2f}")
+  if args.out:
+    with open(args.out, "w") as f:
+      json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+  main()
