@@ -19,6 +19,13 @@ from mjx_infopower.envs import physics
 
 B, T = 16, 4   # envs per task x agent steps: 64 states per task for the reward parity test
 SIZE = 16      # image side for the per-task tests (compile time grows with it)
+# Tests run tiny batches, so trade run time for compile time (about 40% less on CPU).
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+def compiled(fn, *example_args):
+  """`jax.jit(fn)` compiled for the shapes of `example_args` with FAST_COMPILE options."""
+  return jax.jit(fn).lower(*example_args).compile(compiler_options=FAST_COMPILE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,7 +43,6 @@ def rollout(task: str) -> Rollout:
   keys = jax.random.split(jax.random.PRNGKey(0), B)
   actions = jax.random.uniform(jax.random.PRNGKey(1), (T, B, env.action_size), minval=-1, maxval=1)
 
-  @jax.jit
   def run(keys, actions):
     first = jax.vmap(env.reset)(keys)
     def body(s, a):
@@ -44,7 +50,7 @@ def rollout(task: str) -> Rollout:
       return s, s
     return first, jax.lax.scan(body, first, actions)[1]
 
-  first, states = jax.device_get(run(keys, actions))
+  first, states = jax.device_get(compiled(run, keys, actions)(keys, actions))
   return Rollout(env, first, states, np.asarray(actions))
 
 
@@ -98,29 +104,37 @@ def test_bad_overrides_are_named(overrides, message):
 
 # ---- API details on cartpole, nested vmap [seeds=2, envs=2], action_repeat 2 --------------------
 
+def _keys(seed):
+  return jax.random.split(jax.random.PRNGKey(seed), 4).reshape(2, 2, -1)
+
+
 @functools.lru_cache(maxsize=None)
 def cartpole():
+  """cartpole env (action_repeat 2) with reset / step / render compiled for [2, 2] nested vmap."""
   env = envs.make("cartpole-balance_sparse", image_size=SIZE, action_repeat=2)
-  reset = jax.jit(jax.vmap(jax.vmap(env.reset)))
-  step = jax.jit(jax.vmap(jax.vmap(env.step)))
-  return env, reset, step
+  nest = lambda f: jax.vmap(jax.vmap(f))
+  reset = compiled(nest(env.reset), _keys(0))
+  s = jax.eval_shape(nest(env.reset), _keys(0))
+  step = compiled(nest(env.step), s, jnp.zeros((2, 2, 1)))
+  render = compiled(nest(env.render), s)
+  return env, reset, step, render
 
 
 def test_nested_vmap_and_action_repeat_matches_two_control_steps():
-  env, reset, step = cartpole()
-  keys = jax.random.split(jax.random.PRNGKey(3), 4).reshape(2, 2, -1)
-  s0 = reset(keys)
+  env, reset, step, _ = cartpole()
+  s0 = reset(_keys(3))
   assert s0.obs.shape == (2, 2, SIZE, SIZE, 3)
   a = jnp.full((2, 2, 1), 0.7)
   s1 = step(s0, a)
   assert s1.obs.shape == (2, 2, SIZE, SIZE, 3) and s1.reward.shape == (2, 2)
   # Same physics as two action_repeat=1 steps: same state, reward = the sum of both.
   one = rollout("cartpole-balance_sparse").env
-  step1 = jax.jit(jax.vmap(jax.vmap(one.step)))
-  t = step1(step1(s0, a), a)
+  step1 = compiled(jax.vmap(jax.vmap(one.physics_step)), s0, a)
+  half = step1(s0, a)
+  t = step1(half, a)
   np.testing.assert_allclose(s1.info["qpos"], t.info["qpos"], atol=1e-6)
-  np.testing.assert_allclose(s1.reward, t.reward + step1(s0, a).reward, atol=1e-6)
-  np.testing.assert_array_equal(s1.obs, t.obs)
+  np.testing.assert_allclose(s1.reward, t.reward + half.reward, atol=1e-6)
+  assert (t.info["steps"] == 2).all() and (s1.info["steps"] == 1).all()
 
 
 def test_action_repeat_renders_once_per_agent_step():
@@ -135,16 +149,16 @@ def test_action_repeat_renders_once_per_agent_step():
 
 
 def test_obs_is_the_state_the_agent_is_in():
-  env, reset, step = cartpole()
-  s = step(reset(jax.random.split(jax.random.PRNGKey(4), 4).reshape(2, 2, -1)), jnp.ones((2, 2, 1)))
-  frames = jax.jit(jax.vmap(jax.vmap(env.render)))(s)
+  env, reset, step, render = cartpole()
+  s = step(reset(_keys(4)), jnp.ones((2, 2, 1)))
+  frames = render(s)
   np.testing.assert_array_equal(s.obs, frames["rgb"])
   assert frames["segmentation"].dtype == np.int32 and frames["segmentation"].shape == (2, 2, SIZE, SIZE)
 
 
 def test_auto_reset_starts_a_new_episode():
-  env, reset, step = cartpole()
-  s0 = reset(jax.random.split(jax.random.PRNGKey(5), 4).reshape(2, 2, -1))
+  env, reset, step, render = cartpole()
+  s0 = reset(_keys(5))
   a = jnp.ones((2, 2, 1))
   # Time limit: the step that reaches episode_length returns done=1 ...
   s = s0.replace(info=dict(s0.info, steps=jnp.full((2, 2), env.episode_length - 1, jnp.int32)))
@@ -159,7 +173,7 @@ def test_auto_reset_starts_a_new_episode():
   # The new initial state is in cartpole's initial distribution (|cart| <= .1, |angle| <= .034).
   assert (np.abs(new.info["qpos"][..., 0]) <= 0.1).all() and (np.abs(new.info["qpos"][..., 1]) <= 0.034).all()
   assert (np.abs(new.data.time) < 1e-9).all()
-  np.testing.assert_array_equal(new.obs, jax.jit(jax.vmap(jax.vmap(env.render)))(new)["rgb"])
+  np.testing.assert_array_equal(new.obs, render(new)["rgb"])
   # After the new first frame, steps continue as usual.
   nxt = step(new, a)
   assert not nxt.info["first"].any() and (nxt.info["steps"] == 1).all()
@@ -173,13 +187,12 @@ def test_substeps_equal_mjx_step():
   d0 = jax.tree.map(lambda x: x[0, 0], rollout("walker-walk").states.data)
   d0 = d0.replace(ctrl=jnp.full(env.action_size, 0.5))
 
-  @jax.jit
   def both(d):
     ours = physics.substeps(m, d, 10)
     ref = jax.lax.scan(lambda d, _: (mjx.step(m, d), None), d, None, length=10)[0]
     return ours, physics.step1(m, ref)
 
-  ours, ref = both(d0)
+  ours, ref = compiled(both, d0)(d0)
   del task
   np.testing.assert_allclose(ours.qpos, ref.qpos, atol=1e-5)
   np.testing.assert_allclose(ours.xpos, ref.xpos, atol=1e-5)
@@ -189,10 +202,14 @@ def test_substeps_equal_mjx_step():
 def test_distractor_is_composited_where_background():
   env = envs.make("cartpole-balance_sparse", image_size=SIZE, action_repeat=2, distractor="procedural",
                   distractor_options={"num_videos": 4, "frames": 8})
-  reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-  s0 = reset(jax.random.split(jax.random.PRNGKey(6), 3))
-  s1 = step(s0, jnp.zeros((3, 1)))
-  clean = jax.jit(jax.vmap(env.render))(s1)
+  keys = jax.random.split(jax.random.PRNGKey(6), 3)
+
+  def run(keys):
+    s0 = jax.vmap(env.reset)(keys)
+    s1 = jax.vmap(env.step)(s0, jnp.zeros((3, 1)))
+    return s0, s1, jax.vmap(env.render)(s1)
+
+  s0, s1, clean = compiled(run, keys)(keys)
   agent = clean["segmentation"] >= 0
   background = clean["segmentation"] == -1
   assert background.any() and agent.any()
@@ -202,3 +219,27 @@ def test_distractor_is_composited_where_background():
   np.testing.assert_array_equal(obs[body], rgb[body])
   assert (obs[background] != rgb[background]).any(), "no video behind the agent"
   assert (s1.info["distractor"].steps == s0.info["distractor"].steps + 1).all()
+
+
+def test_quadruped_initial_height_is_dm_controls():
+  """Our analytic non-contacting height == dm_control's 1 cm search, same orientations."""
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
+  from dm_control.suite import quadruped as dmc_quadruped  # pylint: disable=g-import-not-at-top
+  physics = suite.load("quadruped", "walk", task_kwargs={"random": 0}).physics
+  inits = rollout("quadruped-walk").first.info["qpos"]  # reset states of B envs
+  for qpos in np.asarray(inits)[:6]:
+    dmc_quadruped._find_non_contacting_height(physics, qpos[3:7])  # pylint: disable=protected-access
+    assert abs(physics.data.qpos[2] - qpos[2]) < 1e-5, (physics.data.qpos[2], qpos[2])
+    assert physics.data.ncon == 0
+
+
+@pytest.mark.parametrize("task", ["ball_in_cup-catch", "finger-spin"])
+def test_initial_states_do_not_penetrate(task):
+  """dm_control rejects penetrating initial states; so do we (checked with MuJoCo's collision)."""
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
+  domain, name = task.split("-")
+  physics = suite.load(domain, name, task_kwargs={"random": 0}).physics
+  for qpos in np.asarray(rollout(task).first.info["qpos"]):
+    with physics.reset_context():
+      physics.data.qpos[:] = qpos
+    assert physics.data.ncon == 0, (task, qpos)

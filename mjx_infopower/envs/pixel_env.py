@@ -171,6 +171,12 @@ class PixelEnv:
 
   def step(self, state: State, action: jax.Array) -> State:
     """One agent step (action_repeat control steps, one frame), or a new episode after done=1."""
+    state = self.physics_step(state, action)
+    return state.replace(obs=self._observe(state.data, state.info.get("distractor")))
+
+  def physics_step(self, state: State, action: jax.Array) -> State:
+    """`step` without the observation (`obs` is carried over unchanged): for state-based use
+    and for benchmarking the physics alone. The distractor playback still advances."""
     A = self.action_size
     assert action.shape == (A,), (action.shape, (A,))
     m, n = self.mjx_model, self._task.n_substeps
@@ -201,13 +207,12 @@ class PixelEnv:
     metrics = jax.tree.map(lambda x: jnp.where(new_episode, jnp.zeros_like(x), x), metrics)
 
     info = dict(state.info, rng=rng, steps=steps, first=new_episode, qpos=data.qpos, qvel=data.qvel)
-    dstate = None
     if self._distractor is not None:
       old = state.info["distractor"]
       dstate = jax.tree.map(lambda a, b: jnp.where(new_episode, a, b),
                             self._distractor.init(k_dist, level=old.level), self._distractor.advance(old, k_adv))
       info["distractor"] = dstate
-    return State(data=data, obs=self._observe(data, dstate), reward=reward.astype(jnp.float32),
+    return State(data=data, obs=state.obs, reward=reward.astype(jnp.float32),
                  done=done.astype(jnp.float32), metrics=metrics, info=info)
 
   def render(self, state: State) -> dict[str, jax.Array]:

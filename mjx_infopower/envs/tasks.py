@@ -25,6 +25,7 @@ import jax
 import mujoco
 from mujoco import mjx
 from mujoco_playground._src import dm_control_suite
+from mujoco_playground._src.dm_control_suite import reacher as pg_reacher
 
 from mjx_infopower.envs import initial_states
 from mjx_infopower.envs import physics
@@ -120,8 +121,18 @@ def _sampler(spec: TaskSpec, mj_model: mujoco.MjModel, mjx_model: mjx.Model) -> 
   raise NotImplementedError(f"no initial-state sampler for {spec.name}")
 
 
+def _reacher_model(xml_path, target_size: float, assets) -> mujoco.MjModel:
+  """Playground 0.2.0's `reacher._make_model`, fixed: it compares version strings, so on
+  mujoco 3.17 ("3.17.0" < "3.3.0") it calls the removed `MjSpec.find_body`."""
+  spec = mujoco.MjSpec.from_string(xml_path.read_text(), assets)
+  spec.body("target").first_geom().size[0] = target_size
+  return spec.compile()
+
+
 def build(spec: TaskSpec) -> TaskPhysics:
   """Load the model (host side, slow: seconds) and assemble the task's pure functions."""
+  if spec.playground == "ReacherEasy":
+    pg_reacher._make_model = _reacher_model  # pylint: disable=protected-access
   if spec.playground is not None:
     pg_env = dm_control_suite.load(
         spec.playground, config_overrides={"impl": "jax", "ctrl_dt": spec.ctrl_dt, "sim_dt": spec.sim_dt})

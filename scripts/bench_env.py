@@ -1,0 +1,214 @@
+"""Benchmark: agent steps (frames) per second of the pixel envs, and of today's CPU pipeline.
+
+One agent step = action_repeat physics control steps + one image_size^2 frame. Measured, for each
+task and batch size (vmapped envs, `--steps` agent steps in one jitted `lax.scan`, timed with
+`block_until_ready`, compile time reported separately):
+  physics    `env.physics_step` (no frame)
+  +render    physics + our JAX renderer's frame
+  +composite physics + render + distractor compositing (`env.step` with `--distractor`)
+Side by side, in the same run, on the CPU, one env per process (what users run today):
+  dm_control physics, + MuJoCo's OpenGL renderer (`physics.render`, rgb + segmentation), + NumPy
+  compositing of a background video frame where the segmentation is background;
+and Playground's vision cartpole with MJX's Warp renderer where it works (reported if not).
+
+    python scripts/bench_env.py --batch-sizes 1,64,256 --out results.json           # CPU
+    python scripts/bench_env.py --batch-sizes 1,64,1024,8192 --out results.json     # GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import time
+import traceback
+
+DEFAULT_TASKS = "cartpole-balance_sparse,walker-walk,cheetah-run,quadruped-walk"
+
+
+def parse_args(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--tasks", default=DEFAULT_TASKS)
+  p.add_argument("--batch-sizes", default="1,64,1024,8192", help="comma separated (CPU: up to 256)")
+  p.add_argument("--modes", default="physics,render,composite")
+  p.add_argument("--steps", type=int, default=50, help="agent steps per timed call")
+  p.add_argument("--repeats", type=int, default=3, help="timed calls; the best is reported")
+  p.add_argument("--image-size", type=int, default=64)
+  p.add_argument("--action-repeat", type=int, default=2)
+  p.add_argument("--distractor", default="procedural", help="distractor kind for +composite")
+  p.add_argument("--dm-control-steps", type=int, default=200, help="agent steps for the CPU baseline (0: skip)")
+  p.add_argument("--warp-steps", type=int, default=50, help="agent steps for Playground+Warp (0: skip)")
+  p.add_argument("--mujoco-gl", default=os.environ.get("MUJOCO_GL") or ("egl" if shutil.which("nvidia-smi") else "osmesa"))
+  p.add_argument("--out", default="results.json")
+  return p.parse_args(argv)
+
+
+def machine() -> dict:
+  info = {"platform": platform.platform(), "python": platform.python_version()}
+  try:
+    info["cpu"] = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+    info["cpu_count"] = os.cpu_count()
+  except (OSError, StopIteration):
+    pass
+  if shutil.which("nvidia-smi"):
+    try:
+      info["gpu"] = subprocess.run(["nvidia-smi", "--query-gpu=name", "--format=csv,noheader"],
+                                   capture_output=True, text=True, timeout=20).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+      pass
+  return info
+
+
+# ---- ours ----------------------------------------------------------------------------------------
+
+def bench_ours(task: str, batch: int, mode: str, args) -> dict:
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  env = envs.make(task, image_size=args.image_size, action_repeat=args.action_repeat,
+                  distractor=args.distractor if mode == "composite" else None)
+
+  def one(s, a):
+    if mode == "physics":
+      return env.physics_step(s, a)
+    if mode == "render":
+      s = env.physics_step(s, a)
+      return s.replace(obs=env.renderer.render(s.data)["rgb"])
+    return env.step(s, a)
+
+  def run(state, rng):
+    actions = jax.random.uniform(rng, (args.steps, batch, env.action_size), minval=-1, maxval=1)
+    state, _ = jax.lax.scan(lambda s, a: (jax.vmap(one)(s, a), None), state, actions)
+    return state, state.obs
+
+  reset = jax.jit(jax.vmap(env.reset))
+  state = jax.block_until_ready(reset(jax.random.split(jax.random.PRNGKey(0), batch)))
+  t0 = time.perf_counter()
+  compiled = jax.jit(run, donate_argnums=0).lower(state, jax.random.PRNGKey(1)).compile()
+  compile_s = time.perf_counter() - t0
+  state, _ = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))  # warm-up
+  best = float("inf")
+  for r in range(args.repeats):
+    t0 = time.perf_counter()
+    state, last = jax.block_until_ready(compiled(state, jax.random.PRNGKey(3 + r)))
+    best = min(best, time.perf_counter() - t0)
+  del last
+  return {"pipeline": "mjx_infopower", "task": task, "mode": mode, "batch": batch,
+          "frames_per_s": batch * args.steps / best, "seconds_per_call": best,
+          "compile_s": compile_s, "device": str(jax.devices()[0].platform)}
+
+
+# ---- dm_control + OpenGL + NumPy (CPU, one env) ------------------------------------------------
+
+def bench_dm_control(task: str, mode: str, args) -> dict:
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
+  from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  domain, name = task.split("-")
+  env = suite.load(domain, name, task_kwargs={"random": 0})
+  physics, camera, S = env.physics, envs.TASKS[task].camera, args.image_size
+  rng = np.random.default_rng(0)
+  video = rng.integers(0, 256, (50, S, S, 3), dtype=np.uint8)  # a background clip in memory
+  spec = env.action_spec()
+  env.reset()
+  n = args.dm_control_steps
+  t0 = time.perf_counter()
+  for i in range(n):
+    a = rng.uniform(spec.minimum, spec.maximum)
+    for _ in range(args.action_repeat):
+      ts = env.step(a)
+      if ts.last():
+        env.reset()
+    if mode in ("render", "composite"):
+      rgb = physics.render(S, S, camera_id=camera)
+    if mode == "composite":
+      seg = physics.render(S, S, camera_id=camera, segmentation=True)[..., 0]
+      rgb = np.where((seg == -1)[..., None], video[i % len(video)], rgb)
+  dt = time.perf_counter() - t0
+  return {"pipeline": "dm_control+OpenGL+NumPy", "task": task, "mode": mode, "batch": 1,
+          "frames_per_s": n / dt, "seconds_per_call": dt, "compile_s": 0.0, "device": f"cpu ({args.mujoco_gl})"}
+
+
+# ---- Playground vision cartpole + MJX Warp renderer -----------------------------------------------
+
+def bench_warp(batch: int, args) -> dict:
+  import jax  # pylint: disable=g-import-not-at-top
+  from mujoco_playground._src import dm_control_suite  # pylint: disable=g-import-not-at-top
+  cfg = dm_control_suite.get_default_config("CartpoleBalance")
+  cfg.vision = True
+  cfg.vision_config.nworld = batch
+  cfg.vision_config.cam_res = (args.image_size, args.image_size)
+  env = dm_control_suite.load("CartpoleBalance", config=cfg, config_overrides={"impl": "warp"})
+
+  def run(state, rng):
+    actions = jax.random.uniform(rng, (args.warp_steps, batch, env.action_size), minval=-1, maxval=1)
+    return jax.lax.scan(lambda s, a: (jax.vmap(env.step)(s, a), None), state, actions)[0]
+
+  state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+  t0 = time.perf_counter()
+  compiled = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile()
+  compile_s = time.perf_counter() - t0
+  state = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))
+  t0 = time.perf_counter()
+  jax.block_until_ready(compiled(state, jax.random.PRNGKey(3)))
+  dt = time.perf_counter() - t0
+  return {"pipeline": "playground-vision+warp", "task": "cartpole-balance", "mode": "render", "batch": batch,
+          "frames_per_s": batch * args.warp_steps / dt, "seconds_per_call": dt, "compile_s": compile_s,
+          "device": str(jax.devices()[0].platform), "note": f"ctrl_dt {env.ctrl_dt} (vision config)"}
+
+
+def _guard(fn, *a, label: str):
+  try:
+    return fn(*a)
+  except Exception as e:  # pylint: disable=broad-except  (a benchmark row reports its failure)
+    print(f"  {label}: unavailable: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+    return {"label": label, "error": f"{type(e).__name__}: {e}", "trace": traceback.format_exc(limit=3)}
+
+
+def main(argv=None) -> int:
+  args = parse_args(argv)
+  os.environ.setdefault("MUJOCO_GL", args.mujoco_gl)
+  if args.mujoco_gl == "osmesa":
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+  tasks = [t for t in args.tasks.split(",") if t]
+  batches = [int(b) for b in args.batch_sizes.split(",") if b]
+  modes = [m for m in args.modes.split(",") if m]
+  rows, failures = [], []
+  for task in tasks:
+    for mode in modes:
+      for batch in batches:
+        r = _guard(bench_ours, task, batch, mode, args, label=f"ours {task} {mode} B={batch}")
+        (failures if "error" in r else rows).append(r)
+        if "error" not in r:
+          print(f"  ours {task:24s} {mode:9s} B={batch:5d} {r['frames_per_s']:12.0f} frames/s  "
+                f"(compile {r['compile_s']:.1f}s)", flush=True)
+      if args.dm_control_steps:
+        r = _guard(bench_dm_control, task, mode, args, label=f"dm_control {task} {mode}")
+        (failures if "error" in r else rows).append(r)
+        if "error" not in r:
+          print(f"  dm_control {task:18s} {mode:9s} B=    1 {r['frames_per_s']:12.0f} frames/s", flush=True)
+  if args.warp_steps:
+    for batch in batches:
+      r = _guard(bench_warp, batch, args, label=f"playground+warp B={batch}")
+      (failures if "error" in r else rows).append(r)
+      if "error" in r:
+        break  # the same reason applies to every batch size
+
+  print()
+  print(f"{'pipeline':26s} {'task':24s} {'mode':9s} {'batch':>6s} {'frames/s':>12s} {'compile s':>10s}")
+  for r in rows:
+    print(f"{r['pipeline']:26s} {r['task']:24s} {r['mode']:9s} {r['batch']:6d} {r['frames_per_s']:12.0f} {r['compile_s']:10.1f}")
+  for f in failures:
+    print(f"{f['label']}: unavailable ({f['error'].splitlines()[0][:120]})")
+  result = {"machine": machine(), "args": vars(args), "rows": rows, "unavailable": failures}
+  with open(args.out, "w") as fh:
+    json.dump(result, fh, indent=1)
+  print(f"wrote {args.out}")
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())
