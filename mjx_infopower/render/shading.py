@@ -2,9 +2,13 @@
 
 The lighting follows MuJoCo's OpenGL fixed-function model (mjr_render): per light
 ambient*rgb + att*spot*(diffuse*rgb*max(n.l, 0) + specular*mat_specular*max(n.h, 0)^(128 shininess)),
-plus the headlight (a directional light along the view direction) and emission. The floor's
-reflection is approximated by darkening it by (1 - reflectance); shadows by one occlusion ray per
-shadow-casting light (cost: one more pixels x objects pass per light).
+plus the headlight (a directional light along the view direction) and emission. A reflective
+surface (DMC's floor, reflectance .2) shows (1 - reflectance) of its lit colour: MuJoCo blends
+it over the mirrored scene, whose objects we do not draw (compared with MuJoCo's frames, also
+mirroring the sky made the floor too bright). Shadows: one occlusion ray
+per shadow-casting light (cost: one more pixels x objects pass per light). Lighting is per pixel,
+where MuJoCo's is per vertex (Gouraud) on its plane grid, so spot falloff on planes with a coarse
+grid (finger, reacher) looks smoother in MuJoCo.
 """
 
 import jax.numpy as jnp
