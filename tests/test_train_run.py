@@ -25,26 +25,31 @@ def _factories():
 
 
 def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) -> None:
-  """Subprocess entry: a fake-env run; SIGKILLs itself once the record of that iteration is written."""
+  """Subprocess entry: a fake-env run (or the real one with `_real`); SIGKILLs itself once the
+  last seed's record of `kill_after_iteration` is written."""
   from mjx_infopower.train import logs
+  overrides = json.loads(overrides)
+  real = overrides.pop("_real", False)      # the debug preset on the real env and agent
+  cfg = config.load("debug", **overrides) if real else config.load("debug", **{**SMALL, **overrides})
   if kill_after_iteration > 0:
     write = logs.RunLogger.write
+    last_seed = cfg.seed + cfg.seeds - 1
 
     def write_then_maybe_die(self, record):
       out = write(self, record)
-      if record.get("iteration") == kill_after_iteration and record.get("seed") == 1:
+      if record.get("iteration") == kill_after_iteration and record.get("seed") == last_seed:
         os.kill(os.getpid(), signal.SIGKILL)
       return out
 
     logs.RunLogger.write = write_then_maybe_die
-  cfg = config.load("debug", **{**SMALL, **json.loads(overrides)})
-  loop.run(cfg, logdir, resume=resume, **_factories())
+  loop.run(cfg, logdir, resume=resume, **({} if real else _factories()))
 
 
 def _run(logdir, resume=False, kill=0, **overrides):
   code = ("import sys; from tests.test_train_run import drive; "
           "drive(sys.argv[1], sys.argv[2] == '1', int(sys.argv[3]), sys.argv[4])")
-  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu",
+  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu", "MUJOCO_GL": "osmesa",
+         "PYOPENGL_PLATFORM": "osmesa",
          "JAX_COMPILATION_CACHE_DIR": os.path.join(ROOT, ".cache", "jax")}
   return subprocess.run([sys.executable, "-c", code, logdir, "1" if resume else "0", str(kill),
                          json.dumps(overrides)], cwd=ROOT, env=env, capture_output=True, text=True,
@@ -106,6 +111,9 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   r = _run(bad, resume=True, batch_size=3)
   assert r.returncode != 0 and "incompatible" in r.stderr and "batch_size" in r.stderr, r.stderr[-3000:]
   assert open(os.path.join(bad, "metrics.jsonl")).read() == before
+  # more env steps with the default capacity (= the whole run) would change the replay's shape
+  r = _run(bad, resume=True, env_steps=120)
+  assert r.returncode != 0 and "--replay-capacity" in r.stderr, r.stderr[-3000:]
 
   r = _run(cut, resume=True)
   assert r.returncode == 0, r.stderr[-3000:]
@@ -114,3 +122,19 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   assert len(a) == len(b) and len(a) > 0
   assert a == b
   assert os.path.exists(os.path.join(cut, "curves.png")) and os.path.exists(os.path.join(cut, "summary.json"))
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_real_env_debug_preset(tmp_path):
+  """The same exactness check with the real env and agent (debug preset; a few minutes on 2 cores)."""
+  full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
+  over = dict(_real=True, env_steps=240, checkpoint_every=2)   # 4 iterations after the prefill
+  r = _run(full, **over)
+  assert r.returncode == 0, r.stderr[-3000:]
+  r = _run(cut, kill=3, **over)
+  assert r.returncode == -signal.SIGKILL, (r.returncode, r.stderr[-3000:])
+  r = _run(cut, resume=True, **over)
+  assert r.returncode == 0, r.stderr[-3000:]
+  a, b = _metrics(full), _metrics(cut)
+  assert len(a) == len(b) and max(m["iteration"] for m in a) == 4
+  assert a == b

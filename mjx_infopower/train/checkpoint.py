@@ -34,7 +34,8 @@ def _dir(logdir: str) -> str:
   return os.path.join(os.path.abspath(logdir), DIR)
 
 
-def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.TrainConfig) -> str:
+def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.TrainConfig,
+         capacity: int) -> str:
   """Writes state + meta for `iteration`; blocks until complete; prunes old ones. Returns the path."""
   path = os.path.join(_dir(logdir), f"iter_{iteration:08d}")
   if os.path.exists(path):  # a re-save of the same iteration (e.g. on exit right after a periodic save)
@@ -44,7 +45,8 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
   ckptr.wait_until_finished()
   ckptr.close()
   if jax.process_index() == 0:
-    meta = {"iteration": iteration, "env_steps": env_steps, "config": dataclasses.asdict(cfg)}
+    meta = {"iteration": iteration, "env_steps": env_steps, "capacity": capacity,
+            "config": dataclasses.asdict(cfg)}
     tmp = os.path.join(path, "meta.json.tmp")
     with open(tmp, "w") as f:
       json.dump(meta, f, indent=1, sort_keys=True)
@@ -78,12 +80,20 @@ def latest(logdir: str) -> tuple[str, dict]:
   return path, meta
 
 
-def check_config(meta: dict, cfg: config_lib.TrainConfig, path: str) -> None:
-  """CheckpointError listing the fields where `cfg` differs from the checkpointed run's config."""
+def check_config(meta: dict, cfg: config_lib.TrainConfig, path: str, capacity: int) -> None:
+  """CheckpointError listing the fields where `cfg` differs from the checkpointed run's config.
+
+  `replay_capacity` may differ as long as the resolved capacity (`capacity`, frames) is the same:
+  with `replay_capacity=0` it follows `env_steps`, so extending a run needs the old capacity.
+  """
+  if int(meta.get("capacity", -1)) != capacity:
+    raise CheckpointError(f"checkpoint {path} has a replay of {meta.get('capacity')} frames per seed, "
+                          f"this config {capacity}; pass --replay-capacity {meta.get('capacity')} to "
+                          "continue it (with replay_capacity 0 the capacity follows --env-steps)")
   saved = meta["config"]
   now = json.loads(json.dumps(dataclasses.asdict(cfg)))  # same JSON normalisation as the saved one
   diff = sorted(k for k in set(saved) | set(now)
-                if k not in config_lib.RESUMABLE_FIELDS and saved.get(k) != now.get(k))
+                if k not in config_lib.RESUMABLE_FIELDS + ("replay_capacity",) and saved.get(k) != now.get(k))
   if diff:
     detail = ", ".join(f"{k}: checkpoint {saved.get(k)!r} vs now {now.get(k)!r}" for k in diff)
     raise CheckpointError(f"checkpoint {path} is incompatible with this config ({detail})")

@@ -139,7 +139,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   purge = None
   if resume:
     path, meta = checkpoint.latest(logdir)
-    checkpoint.check_config(meta, cfg, path)
+    checkpoint.check_config(meta, cfg, path, cfg.capacity(L))
     abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh),
                             jax.eval_shape(init_v, keys, hp))
     state = checkpoint.restore(path, abstract)
@@ -172,7 +172,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   bar = progress.Progress(cfg.env_steps, label=f"[train x{cfg.seeds} seeds; per-seed rates]") if main else None
   try:
     with _StopFlag() as flag:
-      if start == 0:
+      if not resume:
         ev = _evaluate(cfg, eval_v, state, logdir, main)
         last.update({k: float(np.mean(v)) for k, v in ev.items()})
         host = sharding.to_host({"env_steps": state.env_steps})
@@ -201,9 +201,9 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
                      {"train/return": last["train/return"], "eval/return": last["eval/return"],
                       "sim": last["sim"]}, force=True)
         if it % cfg.checkpoint_every == 0:
-          checkpoint.save(logdir, state, it, int(host["env_steps"][0]), cfg)
+          checkpoint.save(logdir, state, it, int(host["env_steps"][0]), cfg, cfg.capacity(L))
     # normal end or a stop signal: the state matches the last logged iteration
-    checkpoint.save(logdir, state, it, int(sharding.to_host(state.env_steps)[0]), cfg)
+    checkpoint.save(logdir, state, it, int(sharding.to_host(state.env_steps)[0]), cfg, cfg.capacity(L))
   finally:
     if bar is not None:
       bar.close()
