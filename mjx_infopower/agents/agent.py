@@ -125,8 +125,10 @@ class Agent:
                                           jnp.asarray(prev_action, jnp.float32),
                                           self.init_carry())
     embed = nets.encoder.apply(params["model"]["encoder"], obs)
-    post, _ = nets.rssm.apply(params["model"]["rssm"], carry, prev_action, embed, k_post,
-                              explore, method=rssm.RSSM.obs_step)
+    eps_shape = (2, cfg.stoch)
+    eps = jax.random.normal(k_post, eps_shape) if explore else jnp.zeros(eps_shape)
+    post, _ = nets.rssm.apply(params["model"]["rssm"], carry, prev_action, embed, eps,
+                              method=rssm.RSSM.obs_step)
     mean, std = nets.actor.apply(params["actor"], rssm.feature(post))
     if explore:
       action, _ = dists.tanh_gaussian_sample(k_act, mean, std)
@@ -140,7 +142,8 @@ class Agent:
     """Posterior features [B, T, stoch + deter] (posterior means, deterministic) for `sim`."""
     embed = self.nets.encoder.apply(params["model"]["encoder"], batch["obs"])
     post, _ = rssm.observe(self.nets.rssm, params["model"]["rssm"], embed, batch["action"],
-                           batch["first"], jax.random.PRNGKey(0), sample=False)
+                           batch["first"], jax.random.PRNGKey(0), sample=False,
+                           unroll=self.config.scan_unroll)
     return rssm.feature(post)
 
 

@@ -39,10 +39,10 @@ def lambda_return(reward, value, bootstrap, discount: float, lambda_: float):
 
 
 def make_policy(nets, actor_params):
-  """policy(feat, rng) -> (action, log_prob): a reparameterised tanh-Gaussian sample."""
-  def policy(feat, rng):
+  """policy(feat, eps) -> (action, log_prob): a reparameterised tanh-Gaussian sample."""
+  def policy(feat, eps):
     mean, std = nets.actor.apply(actor_params, feat)
-    return dists.tanh_gaussian_sample(rng, mean, std)
+    return dists.tanh_gaussian_from_noise(eps, mean, std)
   return policy
 
 
@@ -58,7 +58,8 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   start = jax.lax.stop_gradient(start)
   H = cfg.horizon
   states, actions, log_pi = rssm.imagine(nets.rssm, model_params["rssm"], start,
-                                         make_policy(nets, actor_params), H, rng)
+                                         make_policy(nets, actor_params), H,
+                                         nets.actor.action_size, rng, cfg.scan_unroll)
   feat = rssm.feature(states)                                                  # [H + 1, N, D]
   N = feat.shape[1]
   reward = nets.reward.apply(model_params["reward"], feat[1:])[..., 0]         # [H, N]

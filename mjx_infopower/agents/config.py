@@ -75,6 +75,7 @@ class AgentConfig:
 
   # --- compute ---
   compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
+  scan_unroll: int = 1            # lax.scan unroll of the time / imagination loops (speed only)
 
   def __post_init__(self):
     if self.obs_bound not in OBS_BOUNDS:
@@ -85,7 +86,8 @@ class AgentConfig:
       raise ValueError("obs_bound='none' without empowerment_repr leaves no representation loss")
     if self.empowerment_policy and not self.empowerment_repr:
       raise ValueError("empowerment_policy needs the inverse model, i.e. empowerment_repr=True")
-    for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon"):
+    for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",
+                 "scan_unroll"):
       if getattr(self, name) < 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if not self.encoder_channels:

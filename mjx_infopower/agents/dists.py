@@ -38,13 +38,19 @@ def gaussian_kl(mean_q, std_q, mean_p, std_p):
 
 
 def tanh_gaussian_sample(rng, mean, std):
-  """Reparameterised sample a = tanh(mean + std * eps) and its log-density log pi(a).
+  """Reparameterised sample a = tanh(mean + std * eps), eps ~ N(0, I), and log pi(a)."""
+  eps = jax.random.normal(rng, jnp.shape(mean), jnp.float32)
+  return tanh_gaussian_from_noise(eps, mean, std)
+
+
+def tanh_gaussian_from_noise(eps, mean, std):
+  """a = tanh(mean + std * eps) for given standard-normal `eps`, and its log-density log pi(a).
 
   The log-density includes the tanh change of variables, log|d tanh(u)/du| = 2 (log 2 - u -
   softplus(-2u)) (numerically stable form, as in SAC / Dreamer's TanhBijector).
   """
-  mean, std = _f32(mean, std)
-  u = mean + std * jax.random.normal(rng, mean.shape, jnp.float32)
+  eps, mean, std = _f32(eps, mean, std)
+  u = mean + std * eps
   log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
   log_prob = gaussian_log_prob(u, mean, std) - jnp.sum(log_det, axis=-1)
   return jnp.tanh(u), log_prob

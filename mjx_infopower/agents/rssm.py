@@ -51,27 +51,27 @@ class RSSM(nn.Module):
     mean, std = jnp.split(layer(x).astype(jnp.float32), 2, -1)
     return mean, nn.softplus(std) + self.min_std
 
-  def img_step(self, state: State, action, rng, sample: bool = True) -> State:
-    """Prior step: (z_{t-1}, a_{t-1}) -> h_t -> p(z_t | h_t)."""
+  def img_step(self, state: State, action, eps) -> State:
+    """Prior step: (z_{t-1}, a_{t-1}) -> h_t -> p(z_t | h_t); z_t = mean + std * eps (eps = 0:
+    the mean). Noise comes in as an argument so scans draw it once, outside the loop."""
     x = jnp.concatenate([state["stoch"], action.astype(jnp.float32)], -1).astype(self.dtype)
     x = nn.elu(self.img_in(x))
     deter, _ = self.gru(state["deter"].astype(self.dtype), x)
     deter = deter.astype(jnp.float32)
     mean, std = self._stats(nn.elu(self.img_hidden(deter.astype(self.dtype))), self.img_stats)
-    stoch = mean + std * jax.random.normal(rng, mean.shape) if sample else mean
-    return {"deter": deter, "stoch": stoch, "mean": mean, "std": std}
+    return {"deter": deter, "stoch": mean + std * eps, "mean": mean, "std": std}
 
-  def obs_step(self, state: State, action, embed, rng, sample: bool = True):
-    """Posterior step: returns (posterior, prior) for o_t with embedding `embed`."""
-    r_prior, r_post = jax.random.split(rng)
-    prior = self.img_step(state, action, r_prior, sample)
+  def obs_step(self, state: State, action, embed, eps):
+    """Posterior step: returns (posterior, prior) for o_t with embedding `embed`; eps [..., 2,
+    stoch] is the standard-normal noise of the prior ([..., 0, :]) and posterior ([..., 1, :])."""
+    prior = self.img_step(state, action, eps[..., 0, :])
     x = jnp.concatenate([prior["deter"], embed.astype(jnp.float32)], -1).astype(self.dtype)
     mean, std = self._stats(nn.elu(self.obs_hidden(x)), self.obs_stats)
-    stoch = mean + std * jax.random.normal(r_post, mean.shape) if sample else mean
-    return {"deter": prior["deter"], "stoch": stoch, "mean": mean, "std": std}, prior
+    post = {"deter": prior["deter"], "stoch": mean + std * eps[..., 1, :], "mean": mean, "std": std}
+    return post, prior
 
-  def __call__(self, state, action, embed, rng):   # used only by init to create every parameter
-    return self.obs_step(state, action, embed, rng)
+  def __call__(self, state, action, embed, eps):   # used only by init to create every parameter
+    return self.obs_step(state, action, embed, eps)
 
 
 def reset_where(first, state: State, action, zero: State):
@@ -81,12 +81,13 @@ def reset_where(first, state: State, action, zero: State):
   return state, jnp.where(keep, action, 0.0)
 
 
-def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = True):
+def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = True,
+            unroll: int = 1):
   """Posterior and prior over a batch of sequences, one lax.scan over time.
 
   embeds [B, T, E], actions [B, T, A] (action[t] led to obs[t]), firsts bool [B, T].
-  The state before t = 0 is zero (as at an episode start). Returns (post, prior), dicts of
-  [B, T, .] arrays.
+  The state before t = 0 is zero (as at an episode start); sample=False uses the means. All the
+  noise is drawn before the scan. Returns (post, prior), dicts of [B, T, .] arrays.
   """
   B, T = firsts.shape
   assert embeds.shape[:2] == (B, T) and actions.shape[:2] == (B, T), (
@@ -95,31 +96,39 @@ def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = Tru
   swap = lambda x: jnp.swapaxes(x, 0, 1)
 
   def step(state, inp):
-    embed, action, first, key = inp
+    embed, action, first, eps = inp
     state, action = reset_where(first, state, action, zero)
-    post, prior = rssm.apply(params, state, action, embed, key, sample, method=RSSM.obs_step)
+    post, prior = rssm.apply(params, state, action, embed, eps, method=RSSM.obs_step)
     return post, (post, prior)
 
-  keys = jax.random.split(rng, T)
-  _, (post, prior) = jax.lax.scan(step, zero, (swap(embeds), swap(actions), swap(firsts), keys))
+  shape = (T, B, 2, rssm.stoch)
+  eps = jax.random.normal(rng, shape) if sample else jnp.zeros(shape)
+  _, (post, prior) = jax.lax.scan(step, zero, (swap(embeds), swap(actions), swap(firsts), eps),
+                                  unroll=unroll)
   return jax.tree.map(swap, post), jax.tree.map(swap, prior)
 
 
-def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, rng):
+def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, action_size: int,
+            rng, unroll: int = 1):
   """Roll the prior forward `horizon` steps from `start` (dict of [N, .]) with actions from
-  `policy(feat, rng) -> (action, log_prob)`; one lax.scan (Dreamer's imagine_ahead).
+  `policy(feat, eps) -> (action, log_prob)` (eps [N, A] standard normal); one lax.scan
+  (Dreamer's imagine_ahead), all noise drawn before it.
 
   Returns (states, actions, log_probs): states [H + 1, N, .] including the start at index 0;
   actions[k] and log_probs[k] ([H, N, A] and [H, N]) were taken in states[k], leading to
   states[k + 1]. Gradients flow through the actions into the dynamics (the actor's gradient);
   the policy sees the feature with stop_gradient, as Dreamer.
   """
-  def step(state, key):
-    k_act, k_img = jax.random.split(key)
-    action, log_prob = policy(jax.lax.stop_gradient(feature(state)), k_act)
-    succ = rssm.apply(params, state, action, k_img, method=RSSM.img_step)
+  def step(state, eps):
+    eps_act, eps_img = eps
+    action, log_prob = policy(jax.lax.stop_gradient(feature(state)), eps_act)
+    succ = rssm.apply(params, state, action, eps_img, method=RSSM.img_step)
     return succ, (succ, action, log_prob)
 
-  _, (states, actions, log_probs) = jax.lax.scan(step, start, jax.random.split(rng, horizon))
+  n = start["deter"].shape[0]
+  k_act, k_img = jax.random.split(rng)
+  eps = (jax.random.normal(k_act, (horizon, n, action_size)),
+         jax.random.normal(k_img, (horizon, n, rssm.stoch)))
+  _, (states, actions, log_probs) = jax.lax.scan(step, start, eps, unroll=unroll)
   states = jax.tree.map(lambda s0, s: jnp.concatenate([s0[None], s], 0), start, states)
   return states, actions, log_probs

@@ -78,7 +78,7 @@ def init_params(nets: Nets, obs_shape, action_size: int, rng) -> dict:
   action = jnp.zeros((2, action_size), jnp.float32)
   model = {
       "encoder": nets.encoder.init(next(keys), obs),
-      "rssm": nets.rssm.init(next(keys), state, action, embed, next(keys)),
+      "rssm": nets.rssm.init(next(keys), state, action, embed, jnp.zeros((2, 2, nets.rssm.stoch))),
       "reward": nets.reward.init(next(keys), feat),
   }
   k = next(keys)
@@ -105,7 +105,8 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
       obs.shape, action.shape, reward.shape, (B, T))
   k_obs, k_ent = jax.random.split(rng)
   embed = nets.encoder.apply(model_params["encoder"], obs)                       # [B, T, E]
-  post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs)
+  post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs,
+                             unroll=cfg.scan_unroll)
   feat = rssm.feature(post)                                                      # [B, T, D]
   metrics = {}
 

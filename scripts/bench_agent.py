@@ -1,0 +1,141 @@
+"""Agent update throughput: updates/s of one jitted `agent.update` (model + dual + behaviour).
+
+For each variant and compute dtype: one seed without vmap ("1*" in the table), then the update
+vmapped over S seeds (each seed its own train state and batch). Each jitted call donates the train
+state and runs one update, or `--inner` updates in a lax.scan as a training program would; timing
+blocks on the result. On XLA:CPU a scan of updates runs ~7x slower per update than single calls
+(measured: 2.7 s vs 0.36 s at B=4, T=8, 64x64), so the default is --inner 1. Prints a table and
+writes JSON (--out).
+
+Paper sizes (the GPU targets: infopower-nwj >= 100 updates/s at one seed, >= 400 seed-updates/s
+at 8-16 seeds):
+  python scripts/bench_agent.py --batch 50 --length 50 --horizon 15 --image 64 --seeds 1,4,8,16
+CPU smoke:
+  python scripts/bench_agent.py --batch 4 --length 8 --seeds 1 --variants infopower-nwj --iters 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+
+from mjx_infopower import agents
+
+
+def random_batch(rng, seeds, batch, length, image, action_size):
+  """Random uint8 frames, actions, rewards, episode starts at t = 0; leading [S] if seeds."""
+  lead = (seeds,) if seeds else ()
+  k_obs, k_act, k_rew = jax.random.split(rng, 3)
+  first = jnp.zeros(lead + (batch, length), bool).at[..., 0].set(True)
+  return {
+      "obs": jax.random.randint(k_obs, lead + (batch, length, image, image, 3), 0, 256, jnp.uint8),
+      "action": jax.random.uniform(k_act, lead + (batch, length, action_size), minval=-1, maxval=1),
+      "reward": jax.random.normal(k_rew, lead + (batch, length)),
+      "first": first,
+  }
+
+
+def make_runner(agent, seeds, inner):
+  """jit of one update (inner == 1) or of a lax.scan of `inner` updates, vmapped over seeds when
+  seeds > 0; the train state is donated."""
+  def run(ts, batch, rng):
+    if inner == 1:
+      ts, metrics = agent.update(ts, batch, rng)
+      return ts, metrics["loss/model"]
+
+    def body(ts, key):
+      ts, metrics = agent.update(ts, batch, key)
+      return ts, metrics["loss/model"]
+    return jax.lax.scan(body, ts, jax.random.split(rng, inner))
+  if seeds:
+    return jax.jit(jax.vmap(run), donate_argnums=0), jax.jit(jax.vmap(agent.init))
+  return jax.jit(run, donate_argnums=0), jax.jit(agent.init)
+
+
+def bench_one(variant, dtype, seeds, args, overrides):
+  agent = agents.make(variant, (args.image, args.image, 3), args.action_size,
+                      compute_dtype=dtype, horizon=args.horizon, scan_unroll=args.unroll,
+                      **overrides)
+  run, init = make_runner(agent, seeds, args.inner)
+  rng = jax.random.PRNGKey(0)
+  keys = jax.random.split(rng, seeds) if seeds else rng
+  ts = init(keys)
+  batch = random_batch(jax.random.PRNGKey(1), seeds, args.batch, args.length, args.image,
+                       args.action_size)
+  step_keys = lambda i: (jax.random.split(jax.random.PRNGKey(2 + i), seeds) if seeds
+                         else jax.random.PRNGKey(2 + i))
+  t0 = time.perf_counter()
+  ts, loss = run(ts, batch, step_keys(0))
+  jax.block_until_ready(loss)
+  compile_s = time.perf_counter() - t0
+  for i in range(args.warmup):
+    ts, loss = run(ts, batch, step_keys(1 + i))
+  jax.block_until_ready(loss)
+  t0 = time.perf_counter()
+  for i in range(args.iters):
+    ts, loss = run(ts, batch, step_keys(100 + i))
+  jax.block_until_ready(loss)
+  secs = time.perf_counter() - t0
+  ups = args.iters * args.inner / secs
+  return {"variant": variant, "dtype": dtype, "seeds": max(seeds, 1), "vmapped": bool(seeds),
+          "updates_per_s": ups, "seed_updates_per_s": ups * max(seeds, 1),
+          "ms_per_update": 1e3 / ups, "compile_s": compile_s,
+          "final_loss_finite": bool(jnp.all(jnp.isfinite(loss)))}
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--variants", default=",".join(agents.VARIANTS),
+                 help="comma-separated names from agents.VARIANTS")
+  p.add_argument("--dtypes", default="float32,bfloat16")
+  p.add_argument("--seeds", default="1,4,8,16", help="vmapped seed counts (0 skips vmap)")
+  p.add_argument("--no-single", action="store_true", help="skip the un-vmapped one-seed run")
+  p.add_argument("--batch", type=int, default=50)
+  p.add_argument("--length", type=int, default=50)
+  p.add_argument("--horizon", type=int, default=15)
+  p.add_argument("--image", type=int, default=64)
+  p.add_argument("--action-size", type=int, default=6)
+  p.add_argument("--inner", type=int, default=1, help="updates per jitted call (>1: lax.scan)")
+  p.add_argument("--unroll", type=int, default=1, help="AgentConfig.scan_unroll")
+  p.add_argument("--iters", type=int, default=20, help="timed calls")
+  p.add_argument("--warmup", type=int, default=1)
+  p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
+  p.add_argument("--out", default="results.json")
+  args = p.parse_args(argv)
+
+  overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
+  overrides.pop("horizon", None)
+  seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+  configs = ([] if args.no_single else [0]) + [s for s in seeds if s > 0]
+  device = jax.devices()[0]
+  print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "
+        f"B={args.batch} T={args.length} H={args.horizon} {args.image}x{args.image}, "
+        f"{args.inner} updates per call")
+  header = f"{'variant':24s} {'dtype':9s} {'seeds':>6s} {'upd/s':>9s} {'seed-upd/s':>11s} " \
+           f"{'ms/upd':>8s} {'compile s':>9s}"
+  print(header + "\n" + "-" * len(header))
+  rows = []
+  for variant in args.variants.split(","):
+    for dtype in args.dtypes.split(","):
+      for s in configs:
+        r = bench_one(variant, dtype, s, args, overrides)
+        rows.append(r)
+        tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
+        print(f"{variant:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+              f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
+              flush=True)
+  print("(* = one seed without vmap)")
+  meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
+          "host": platform.processor() or platform.machine(), "args": vars(args)}
+  with open(args.out, "w") as f:
+    json.dump({"meta": meta, "rows": rows}, f, indent=2)
+  print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+  main()
