@@ -3,7 +3,8 @@
     PYTHONPATH=. .venv/bin/python scripts/bench_render.py --task walker-walk --batch 1 64 \
         --size 64 --out results.json
 
-Prints a table (task, batch, shadows, compile s, frames/s, ms per batch) and writes it as JSON.
+Prints a table (task, batch, shadows, fusion barriers, compile s, frames/s, ms per batch) and
+writes it as JSON. On GPU try e.g. `--batch 1024 8192 --barriers both`.
 States are random joint configurations posed by MuJoCo; the timing excludes physics.
 """
 
@@ -38,8 +39,9 @@ def posed_batch(m, batch, seed=0):
   return mjx.put_data(m, d, impl="jax"), {k: jnp.asarray(np.stack(v)) for k, v in fields.items()}
 
 
-def bench(m, camera, batch, size, shadows, iters):
-  renderer = render.make_renderer(m, camera=camera, height=size, width=size, shadows=shadows)
+def bench(m, camera, batch, size, shadows, barriers, iters):
+  renderer = render.make_renderer(m, camera=camera, height=size, width=size, shadows=shadows,
+                                  fusion_barriers=barriers)
   template, fields = posed_batch(m, batch)
   fn = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))
   t0 = time.perf_counter()
@@ -51,7 +53,8 @@ def bench(m, camera, batch, size, shadows, iters):
     out = compiled(fields)
   jax.block_until_ready(out)
   dt = (time.perf_counter() - t0) / iters
-  return {"batch": batch, "size": size, "shadows": shadows, "compile_s": compile_s,
+  return {"batch": batch, "size": size, "shadows": shadows, "barriers": barriers,
+          "compile_s": compile_s,
           "fps": batch / dt, "ms_per_batch": 1e3 * dt}
 
 
@@ -62,21 +65,26 @@ def main():
   p.add_argument("--size", type=int, default=64)
   p.add_argument("--iters", type=int, default=5)
   p.add_argument("--shadows", choices=["on", "off", "both"], default="both")
+  p.add_argument("--barriers", choices=["on", "off", "both"], default="on",
+                 help="make_renderer(fusion_barriers=...)")
   p.add_argument("--out", default=None)
   args = p.parse_args()
   m = reference.load_model(args.task)
   camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
-  shadow_opts = {"on": [True], "off": [False], "both": [True, False]}[args.shadows]
+  opts = {"on": [True], "off": [False], "both": [True, False]}
+  shadow_opts, barrier_opts = opts[args.shadows], opts[args.barriers]
   rows = []
   print(f"device: {jax.devices()[0].device_kind}")
-  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'compile s':>11}{'frames/s':>12}{'ms/batch':>10}")
-  for shadows in shadow_opts:
-    for b in args.batch:
-      r = dict(task=args.task, device=jax.devices()[0].device_kind,
-               **bench(m, camera, b, args.size, shadows, args.iters))
-      rows.append(r)
-      print(f"{args.task:<18}{b:>7}{str(shadows):>9}{r['compile_s']:>11.1f}{r['fps']:>12.1f}"
-            f"{r['ms_per_batch']:>10.2f}")
+  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'compile s':>11}{'frames/s':>12}"
+        f"{'ms/batch':>10}")
+  for barriers in barrier_opts:
+    for shadows in shadow_opts:
+      for b in args.batch:
+        r = dict(task=args.task, device=jax.devices()[0].device_kind,
+                 **bench(m, camera, b, args.size, shadows, barriers, args.iters))
+        rows.append(r)
+        print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{r['compile_s']:>11.1f}"
+              f"{r['fps']:>12.1f}{r['ms_per_batch']:>10.2f}")
   if args.out:
     with open(args.out, "w") as f:
       json.dump(rows, f, indent=1)

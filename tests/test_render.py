@@ -221,11 +221,15 @@ def test_silhouette_iou_against_mujoco(task):
   """
   m, camera = _env_model(task)
   states = reference.random_states(m, 20, seed=0)
-  _, ref_seg = reference.reference_frames(m, states, camera, 64, 64)
+  ref_rgb, ref_seg = reference.reference_frames(m, states, camera, 64, 64)
   renderer = render.make_renderer(m, camera=camera, height=64, width=64)
   template, stacked = _stacked_data(m, states)
   frames = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))(stacked)
   seg = np.asarray(frames["segmentation"])
+  # colours: a loose bound (3-11 of 255 measured; a black or unlit frame is ~80) against gross
+  # breakage of lighting, textures or sky; MuJoCo's floor reflections are not reproduced
+  mae = np.abs(np.asarray(frames["rgb"], float) - ref_rgb.astype(float)).mean()
+  assert mae < 16.0, (task, mae)
   ref = reference.reference_silhouette(m, ref_seg)
   ours = reference.silhouette(seg, renderer.floor_geom_ids)
   assert ref.sum(axis=(1, 2)).min() > 0, f"{task}: agent out of view in some reference frames"

@@ -77,7 +77,13 @@ def _local_rays(mat, pos, origins, dirs, a, b):
   return o_loc, d_loc
 
 
-def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=None):
+def _barrier(x, on):
+  """Materialises x (stops XLA fusing, and so recomputing, its producers into every consumer)."""
+  return jax.lax.optimization_barrier(x) if on else x
+
+
+def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=None,
+          barriers=True):
   """Nearest hit of every ray: t [P] (+inf on a miss) and primitive index [P].
 
   pos [N,3], mat [N,3,3], size [N,3] primitive poses and sizes; origins [3] (one shared origin,
@@ -86,7 +92,7 @@ def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=No
   right away, so no [P, N] array needs to exist in memory.
   """
   n_rays = dirs.shape[0]
-  origins, dirs = jax.lax.optimization_barrier((origins, dirs))  # see `occluded`
+  origins, dirs = _barrier((origins, dirs), barriers)  # see `occluded`
   best_t = jnp.full((n_rays,), jnp.inf, dirs.dtype)
   best_i = jnp.zeros((n_rays,), jnp.int32)
   for typ, a, b in sc.slices:
@@ -102,12 +108,12 @@ def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=No
   return best_t, best_i
 
 
-def occluded(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t):
+def occluded(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t, barriers=True):
   """bool [P]: whether anything lies on each ray before max_t [P] (shadow rays)."""
   out = jnp.zeros(dirs.shape[:1], bool)
   # materialise the per-pixel inputs: without the barrier XLA fuses (and so recomputes) the whole
   # shading chain that produced them inside the [P, n] loops below
-  origins, dirs, max_t = jax.lax.optimization_barrier((origins, dirs, max_t))
+  origins, dirs, max_t = _barrier((origins, dirs, max_t), barriers)
   for typ, a, b in sc.slices:
     o_loc, d_loc = _local_rays(mat, pos, origins, dirs, a, b)
     t = intersect.HIT[typ](o_loc, d_loc, size[a:b])
@@ -141,11 +147,14 @@ def pose(mx, d):
 
 
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
-                  shadows: bool = True) -> Renderer:
+                  shadows: bool = True, fusion_barriers: bool = True) -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
-  one more pixels x primitives pass per such light. Static (fixes the program).
+  one more pixels x primitives pass per such light. fusion_barriers: materialise per-pixel
+  intermediates (ray inputs, the hit's pose and looks, normals) so XLA does not recompute them
+  inside every consumer; 2-3x faster on CPU, costs ~50 floats of memory traffic per pixel (measure
+  both on GPU with scripts/bench_render.py --barriers both). Both static (fix the program).
   """
   if not isinstance(mj_model, mujoco.MjModel):
     raise TypeError(f"render.make_renderer: need a mujoco.MjModel, got {type(mj_model).__name__}")
@@ -185,7 +194,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     cam_pos = data.cam_xpos[camera]
     cam_mat = data.cam_xmat[camera].reshape(3, 3)
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
-    t_hit, obj = trace(sc, pos, mat, size, cam_pos, dirs, t_lo, t_hi)           # [P], [P]
+    t_hit, obj = trace(sc, pos, mat, size, cam_pos, dirs, t_lo, t_hi, fusion_barriers)
     assert t_hit.shape == (P,) and obj.shape == (P,), (t_hit.shape, obj.shape, P)
     hit = jnp.isfinite(t_hit)
     t_hit = jnp.where(hit, t_hit, 0.0)
@@ -193,14 +202,14 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     dyn = jnp.concatenate([pos, mat.reshape(N, 9), size], axis=1)[obj]          # [P, 15]
     pos_sel, mat_sel, size_sel = dyn[:, :3], dyn[:, 3:12].reshape(P, 3, 3), dyn[:, 12:]
     row = jnp.asarray(table)[obj]                                               # [P, 18]
-    dyn, row = jax.lax.optimization_barrier((dyn, row))  # gather once, not once per use
+    dyn, row = _barrier((dyn, row), fusion_barriers)  # gather once, not once per use
     attr = {k: row[:, sl] for k, sl in scene_lib.COLUMNS.items()}
     point = cam_pos + t_hit[:, None] * dirs
     p_loc = _matvec(mat_sel, point - pos_sel, transpose=True)                   # [P, 3]
     normal = _normals(sc, attr["type"][:, 0].astype(jnp.int32), p_loc, mat_sel, size_sel)
     n_dot_d = intersect.dot3(normal, dirs)
     normal = jnp.where(n_dot_d[:, None] > 0.0, -normal, normal)
-    normal, point, p_loc = jax.lax.optimization_barrier((normal, point, p_loc))
+    normal, point, p_loc = _barrier((normal, point, p_loc), fusion_barriers)
 
     base = attr["rgb"]
     if has_tendons:  # a tendon at its length limit takes MuJoCo's constraint colour
@@ -214,7 +223,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
       base = jnp.where(textured[:, None], base * texel, base)
 
     def shadow(origins, to_light, max_t):
-      return occluded(sc, pos, mat, size, origins, to_light, max_t)
+      return occluded(sc, pos, mat, size, origins, to_light, max_t, fusion_barriers)
 
     color = shading.shade(lights, data, attr, base, normal, point, dirs,
                           shadow if shadows else None)
