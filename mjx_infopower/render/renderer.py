@@ -109,12 +109,17 @@ def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=No
 
 
 def occluded(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t, barriers=True):
-  """bool [P]: whether anything lies on each ray before max_t [P] (shadow rays)."""
+  """bool [P]: whether anything lies on each ray before max_t [P] (shadow rays).
+
+  Planes receive shadows but cast none (in DMC they are floors and low walls, lit from above):
+  that saves their share of this pass."""
   out = jnp.zeros(dirs.shape[:1], bool)
   # materialise the per-pixel inputs: without the barrier XLA fuses (and so recomputes) the whole
   # shading chain that produced them inside the [P, n] loops below
   origins, dirs, max_t = _barrier((origins, dirs, max_t), barriers)
   for typ, a, b in sc.slices:
+    if typ == intersect.PLANE:
+      continue
     o_loc, d_loc = _local_rays(mat, pos, origins, dirs, a, b)
     t = intersect.HIT[typ](o_loc, d_loc, size[a:b])
     out = out | jnp.any(t < max_t[:, None], axis=1)
