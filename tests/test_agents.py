@@ -179,8 +179,8 @@ def test_vmap_over_seeds_equals_separate_runs():
 
 
 def test_bfloat16_compute_matches_float32():
-  """Same params (f32 in both), fresh random inputs: losses of one update agree within 5% + 0.05
-  nats (bf16 keeps ~3 significant digits; errors add up over the T-step GRU scan)."""
+  """Same params (f32 in both), fresh random inputs: losses of one update agree within 1% + 0.01
+  (bf16 keeps ~3 significant digits; at these sizes the largest gap seen is 0.1%, loss/value)."""
   f32, up32, _ = compiled()
   b16, up16, _ = compiled(dtype="bfloat16")
   ts = f32.init(jax.random.PRNGKey(7))
@@ -191,9 +191,11 @@ def test_bfloat16_compute_matches_float32():
   batch = make_batch(seed=11)
   _, m32 = up32(ts, batch, jax.random.PRNGKey(8))
   _, m16 = up16(ts16, batch, jax.random.PRNGKey(8))
-  for k in ("loss/nwj", "loss/kl", "loss/reward", "loss/inverse", "constraint/C",
-            "loss/actor", "loss/value", "behavior/reward"):
-    tol = 0.05 * abs(float(m32[k])) + 0.05
+  keys = ("loss/nwj", "loss/kl", "loss/reward", "loss/inverse", "constraint/C", "loss/actor",
+          "loss/value", "behavior/reward")
+  assert any(float(m16[k]) != float(m32[k]) for k in keys), "bf16 run identical to f32"
+  for k in keys:
+    tol = 0.01 * abs(float(m32[k])) + 0.01
     assert abs(float(m16[k]) - float(m32[k])) <= tol, (k, float(m32[k]), float(m16[k]))
 
 

@@ -14,6 +14,10 @@ paper says "same as Dreamer", Dreamer (Hafner et al. 2020). Variants are configs
 | `nongenerative-dreamer`  | NWJ       | no                   | no        | yes  | Table ablationmore "NonGenerative-Dreamer" (InfoPower without empowerment) |
 | `inverse-only`           | none      | yes                  | yes       | yes  | Table ablationmore "Inverse only" (InfoPower without the I(O;Z) term) |
 
+Paper references are LaTeX labels of infopower.tex: Fig. mainresult is the main comparison on
+natural-video distractors (the appendix calls it Figure 5), Fig. ablations the NWJ/NCE/-Policy
+ablations, Table ablationmore the appendix's extra ablations on Walker Stand (L3 distractors).
+
 Paper notes: the appendix lists encoder channels "32, 65, 128, 256"; 65 is a typo for 64 (Dreamer's
 32/64/128/256), which is what we use. "dual" means the Lagrangian of sec:practical with lambda
 updated by dual descent; without it lambda stays at 1 and the model maximises the plain sum of
