@@ -28,7 +28,7 @@ from mjx_infopower.render import shading
 from mjx_infopower.render import tendon as tendon_lib
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity
 class Renderer:
   """Static renderer; `render(data) -> {"rgb": uint8[H,W,3], "segmentation": int32[H,W]}`."""
   render: Callable

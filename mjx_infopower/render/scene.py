@@ -20,7 +20,7 @@ _VISIBLE_GROUPS = 3  # mjvOption's default geomgroup / sitegroup: groups 0, 1, 2
 _SKY_BINS = 256
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity
 class Scene:
   """Static arrays of N drawn objects: n_rigid geoms and sites sorted by type, then the capsule
   segments of tendons (whose poses and sizes are computed per frame)."""
@@ -48,7 +48,7 @@ class Scene:
   tendons: tendon_lib.Tendons
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity
 class Lights:
   """Model lights (L of them) and the headlight; poses follow MuJoCo's mj_camlight."""
   index: np.ndarray       # int32 [L]: light id in the model (active lights only)

@@ -20,7 +20,7 @@ from mjx_infopower.render import intersect
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity
 class Tendons:
   """T visible tendons; S segments in all. Segment k belongs to tendon seg_tendon[k]."""
   sites: tuple            # per tendon: tuple of site ids along it
