@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mjx_infopower import agents
-from mjx_infopower.agents import world_model
+from mjx_infopower.agents import rssm, world_model
 
 OBS, A, B, T = (16, 16, 3), 2, 4, 8
 
@@ -113,6 +113,26 @@ def test_act_explore_and_mode():
   np.testing.assert_allclose(
       act(ts.params, used, obs, jnp.ones(A), True, jax.random.PRNGKey(4), explore=False)[1],
       run(0, False), rtol=1e-5, atol=1e-6)
+
+
+def test_latents_match_stepwise_posterior():
+  """The training scan (hoisted projections, prior after the scan) computes the same posterior
+  as the one-step obs_step that `act` uses, episode resets included."""
+  agent, update, _ = compiled()
+  ts = agent.init(jax.random.PRNGKey(0))
+  ts, _ = update(ts, make_batch(), jax.random.PRNGKey(1))
+  batch = make_batch(seed=2)
+  feats = agent.latents(ts.params, batch)
+  nets, p = agent.nets, ts.params["model"]
+  step = fast_jit(lambda state, action, obs, first: nets.rssm.apply(
+      p["rssm"], *rssm.reset_where(first, state, action, agent.init_carry()),
+      nets.encoder.apply(p["encoder"], obs), jnp.zeros((2, agent.config.stoch)),
+      method=rssm.RSSM.obs_step)[0])
+  b = 1   # the sequence with an episode start at t = 5
+  state = agent.init_carry()
+  for t in range(T):
+    state = step(state, batch["action"][b, t], batch["obs"][b, t], batch["first"][b, t])
+    np.testing.assert_allclose(rssm.feature(state), feats[b, t], rtol=1e-4, atol=1e-5)
 
 
 def test_updates_lower_loss_on_fixed_batch():

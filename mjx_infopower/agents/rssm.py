@@ -31,7 +31,26 @@ def feature(state: State):
   return jnp.concatenate([state["stoch"], state["deter"]], -1)
 
 
+class GRU(nn.Module):
+  """GRU cell with all three gates from one matmul of [x, h] (DreamerV2's cell, which is the Keras
+  GRU of Dreamer with fused weights): one kernel per step instead of six."""
+  features: int
+  dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, h, x):
+    parts = nn.Dense(3 * self.features, dtype=self.dtype, name="gates")(
+        jnp.concatenate([x.astype(self.dtype), h.astype(self.dtype)], -1)).astype(jnp.float32)
+    reset, cand, update = jnp.split(parts, 3, -1)
+    cand = jnp.tanh(jax.nn.sigmoid(reset) * cand)
+    update = jax.nn.sigmoid(update - 1.0)   # biased towards keeping h at init
+    return update * cand + (1.0 - update) * h.astype(jnp.float32)
+
+
 class RSSM(nn.Module):
+  """Single steps of the RSSM, split so the training scan carries only what the recurrence needs:
+  `deter_step` (h_t from h_{t-1}, z_{t-1}, a_{t-1}), `prior_stats` (p(z_t | h_t)) and
+  `post_stats` (q(z_t | h_t, o_t), with the embedding's projection `embed_proj` hoisted out)."""
   deter: int = 200
   stoch: int = 30
   hidden: int = 200
@@ -39,34 +58,49 @@ class RSSM(nn.Module):
   dtype: Any = jnp.float32
 
   def setup(self):
-    dense = lambda n, name: nn.Dense(n, dtype=self.dtype, name=name)
+    dense = lambda n, name, bias=True: nn.Dense(n, dtype=self.dtype, use_bias=bias, name=name)
     self.img_in = dense(self.hidden, "img_in")
-    self.gru = nn.GRUCell(self.deter, dtype=self.dtype, name="gru")
+    self.gru = GRU(self.deter, dtype=self.dtype, name="gru")
     self.img_hidden = dense(self.hidden, "img_hidden")
     self.img_stats = dense(2 * self.stoch, "img_stats")
-    self.obs_hidden = dense(self.hidden, "obs_hidden")
+    self.obs_deter = dense(self.hidden, "obs_deter")
+    self.obs_embed = dense(self.hidden, "obs_embed", bias=False)
     self.obs_stats = dense(2 * self.stoch, "obs_stats")
 
   def _stats(self, x, layer):
     mean, std = jnp.split(layer(x).astype(jnp.float32), 2, -1)
     return mean, nn.softplus(std) + self.min_std
 
+  def deter_step(self, state: State, action):
+    """h_t = GRU(h_{t-1}, elu(Dense([z_{t-1}, a_{t-1}])))."""
+    x = jnp.concatenate([state["stoch"], action.astype(jnp.float32)], -1).astype(self.dtype)
+    return self.gru(state["deter"], nn.elu(self.img_in(x)))
+
+  def prior_stats(self, deter):
+    """(mean, std) of the prior p(z_t | h_t); works on any leading shape."""
+    return self._stats(nn.elu(self.img_hidden(deter.astype(self.dtype))), self.img_stats)
+
+  def embed_proj(self, embed):
+    """The embedding's share of the posterior's hidden layer (batched outside the scan)."""
+    return self.obs_embed(embed.astype(self.dtype)).astype(jnp.float32)
+
+  def post_stats(self, deter, proj):
+    """(mean, std) of the posterior q(z_t | h_t, o_t), proj = embed_proj(embedding of o_t)."""
+    x = self.obs_deter(deter.astype(self.dtype)).astype(jnp.float32) + proj
+    return self._stats(nn.elu(x.astype(self.dtype)), self.obs_stats)
+
   def img_step(self, state: State, action, eps) -> State:
     """Prior step: (z_{t-1}, a_{t-1}) -> h_t -> p(z_t | h_t); z_t = mean + std * eps (eps = 0:
     the mean). Noise comes in as an argument so scans draw it once, outside the loop."""
-    x = jnp.concatenate([state["stoch"], action.astype(jnp.float32)], -1).astype(self.dtype)
-    x = nn.elu(self.img_in(x))
-    deter, _ = self.gru(state["deter"].astype(self.dtype), x)
-    deter = deter.astype(jnp.float32)
-    mean, std = self._stats(nn.elu(self.img_hidden(deter.astype(self.dtype))), self.img_stats)
+    deter = self.deter_step(state, action)
+    mean, std = self.prior_stats(deter)
     return {"deter": deter, "stoch": mean + std * eps, "mean": mean, "std": std}
 
   def obs_step(self, state: State, action, embed, eps):
     """Posterior step: returns (posterior, prior) for o_t with embedding `embed`; eps [..., 2,
     stoch] is the standard-normal noise of the prior ([..., 0, :]) and posterior ([..., 1, :])."""
     prior = self.img_step(state, action, eps[..., 0, :])
-    x = jnp.concatenate([prior["deter"], embed.astype(jnp.float32)], -1).astype(self.dtype)
-    mean, std = self._stats(nn.elu(self.obs_hidden(x)), self.obs_stats)
+    mean, std = self.post_stats(prior["deter"], self.embed_proj(embed))
     post = {"deter": prior["deter"], "stoch": mean + std * eps[..., 1, :], "mean": mean, "std": std}
     return post, prior
 
@@ -86,26 +120,32 @@ def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = Tru
   """Posterior and prior over a batch of sequences, one lax.scan over time.
 
   embeds [B, T, E], actions [B, T, A] (action[t] led to obs[t]), firsts bool [B, T].
-  The state before t = 0 is zero (as at an episode start); sample=False uses the means. All the
-  noise is drawn before the scan. Returns (post, prior), dicts of [B, T, .] arrays.
+  The state before t = 0 is zero (as at an episode start); sample=False uses the means. The scan
+  carries only the recurrence (GRU and posterior); the embedding projection before it and the
+  prior's statistics after it run batched over B x T. Returns (post, prior), dicts of [B, T, .]
+  arrays (the prior without a sample: training needs only its mean and std).
   """
   B, T = firsts.shape
   assert embeds.shape[:2] == (B, T) and actions.shape[:2] == (B, T), (
       embeds.shape, actions.shape, (B, T))
   zero = zero_state(rssm.deter, rssm.stoch, (B,))
   swap = lambda x: jnp.swapaxes(x, 0, 1)
+  proj = rssm.apply(params, swap(embeds), method=RSSM.embed_proj)               # [T, B, hidden]
 
   def step(state, inp):
-    embed, action, first, eps = inp
+    proj, action, first, eps = inp
     state, action = reset_where(first, state, action, zero)
-    post, prior = rssm.apply(params, state, action, embed, eps, method=RSSM.obs_step)
-    return post, (post, prior)
+    deter = rssm.apply(params, state, action, method=RSSM.deter_step)
+    mean, std = rssm.apply(params, deter, proj, method=RSSM.post_stats)
+    post = {"deter": deter, "stoch": mean + std * eps, "mean": mean, "std": std}
+    return post, post
 
-  shape = (T, B, 2, rssm.stoch)
+  shape = (T, B, rssm.stoch)
   eps = jax.random.normal(rng, shape) if sample else jnp.zeros(shape)
-  _, (post, prior) = jax.lax.scan(step, zero, (swap(embeds), swap(actions), swap(firsts), eps),
-                                  unroll=unroll)
-  return jax.tree.map(swap, post), jax.tree.map(swap, prior)
+  _, post = jax.lax.scan(step, zero, (proj, swap(actions), swap(firsts), eps), unroll=unroll)
+  post = jax.tree.map(swap, post)
+  mean, std = rssm.apply(params, post["deter"], method=RSSM.prior_stats)
+  return post, {"deter": post["deter"], "mean": mean, "std": std}
 
 
 def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, action_size: int,
