@@ -44,17 +44,19 @@ def test_bounds_reject_bad_scores():
 def test_ba_and_gaussians_by_hand():
   # Target equals mean on a 1x1x3 image: log-lik = -0.5 * 3 * log(2 pi) = -2.756816.
   x = jnp.zeros((1, 1, 3))
-  assert float(bounds.ba_log_likelihood(x, x)) == pytest.approx(-1.5 * math.log(2 * math.pi), 1e-5)
+  log_2pi = math.log(2 * math.pi)
+  assert float(bounds.ba_log_likelihood(x, x)) == pytest.approx(-1.5 * log_2pi, 1e-5)
   # Off by 1 in each of 3 pixels: additionally -0.5 * 3 = -1.5.
   assert float(bounds.ba_log_likelihood(x + 1, x)) == pytest.approx(
-      -1.5 - 1.5 * math.log(2 * math.pi), 1e-5)
+      -1.5 - 1.5 * log_2pi, 1e-5)
   # KL(N(1, 1) || N(0, 1)) = 0.5; KL(N(0, 2) || N(0, 1)) = 0.5 (4 - 1 - log 4) = 0.806853.
   assert float(dists.gaussian_kl(jnp.ones(1), jnp.ones(1), jnp.zeros(1), jnp.ones(1))) == \
       pytest.approx(0.5, 1e-6)
   assert float(dists.gaussian_kl(jnp.zeros(1), 2 * jnp.ones(1), jnp.zeros(1), jnp.ones(1))) == \
       pytest.approx(0.5 * (3 - math.log(4)), 1e-6)
   # Entropy of N(0, 1) in 2-d: 2 * 0.5 log(2 pi e) = 2.837877.
-  assert float(dists.gaussian_entropy(jnp.ones(2))) == pytest.approx(math.log(2 * math.pi * E), 1e-6)
+  entropy = float(dists.gaussian_entropy(jnp.ones(2)))
+  assert entropy == pytest.approx(math.log(2 * math.pi * E), 1e-6)
 
 
 def test_tanh_gaussian_log_prob_matches_change_of_variables():
@@ -92,7 +94,8 @@ def test_lambda_return_by_hand():
 
 def test_dual_update_direction():
   cfg = config.AgentConfig(dual_lr=0.01, lambda_max=5.0)
-  step = lambda lam, c: float(world_model.dual_update(cfg, jnp.float32(lam), jnp.float32(c), 1000.0))
+  def step(lam, c):
+    return float(world_model.dual_update(cfg, jnp.float32(lam), jnp.float32(c), 1000.0))
   assert step(1.0, 900.0) == pytest.approx(2.0)      # violated (C < c0): lambda rises by 0.01*100
   assert step(1.0, 1050.0) == pytest.approx(0.5)     # met: lambda falls by 0.01*50
   assert step(1.0, 3000.0) == 0.0                    # projected onto lambda >= 0

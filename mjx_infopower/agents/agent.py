@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_infopower.agents import behavior, config as config_lib, dists, networks, rssm, world_model
+from mjx_infopower.agents import behavior, config as config_lib, dists, rssm, world_model
 
 
 @flax.struct.dataclass

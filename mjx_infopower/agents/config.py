@@ -4,15 +4,27 @@ Defaults follow the paper's appendix "Training details" (sec:appendixtraining) a
 paper says "same as Dreamer", Dreamer (Hafner et al. 2020). Variants are configs, not code forks:
 `VARIANTS[name]` is an `AgentConfig`; `load(name, **overrides)` returns a copy with overrides.
 
-| variant                  | obs bound | empowerment in repr. | in policy | dual | paper                         |
-|--------------------------|-----------|----------------------|-----------|------|-------------------------------|
-| `infopower-nwj` (default)| NWJ       | yes                  | yes       | yes  | Fig. mainresult; Table levels, ablationmore "InfoPower NWJ" |
-| `infopower-nce`          | InfoNCE   | yes                  | yes       | yes  | Fig. ablations "InfoPower-NCE"; Table ablationmore "InfoPower NCE" |
-| `infopower-nwj-nopolicy` | NWJ       | yes                  | no        | yes  | Fig. ablations "InfoPower-NWJ - Policy" |
-| `dreamer`                | BA (recon)| no                   | no        | no   | Fig. mainresult "Dreamer"; Table ablationmore "Dreamer" (BA) |
-| `c-dreamer`              | InfoNCE   | no                   | no        | no   | Fig. mainresult "C-Dreamer"; Table ablationmore "Contrastive-Dreamer" |
-| `nongenerative-dreamer`  | NWJ       | no                   | no        | yes  | Table ablationmore "NonGenerative-Dreamer" (InfoPower without empowerment) |
-| `inverse-only`           | none      | yes                  | yes       | yes  | Table ablationmore "Inverse only" (InfoPower without the I(O;Z) term) |
+| variant                  | obs bound  | emp. repr. | emp. policy | dual |
+|--------------------------|------------|------------|-------------|------|
+| `infopower-nwj` (default)| NWJ        | yes        | yes         | yes  |
+| `infopower-nce`          | InfoNCE    | yes        | yes         | yes  |
+| `infopower-nwj-nopolicy` | NWJ        | yes        | no          | yes  |
+| `dreamer`                | BA (recon) | no         | no          | no   |
+| `c-dreamer`              | InfoNCE    | no         | no          | no   |
+| `nongenerative-dreamer`  | NWJ        | no         | no          | yes  |
+| `inverse-only`           | none       | yes        | yes         | yes  |
+
+What each reproduces in the paper:
+- `infopower-nwj`: "InfoPower" in Fig. mainresult, Table levels, Table ablationmore "InfoPower NWJ".
+- `infopower-nce`: "InfoPower-NCE" in Fig. ablations; Table ablationmore "InfoPower NCE".
+- `infopower-nwj-nopolicy`: "InfoPower-NWJ - Policy" in Fig. ablations (empowerment in the
+  representation only).
+- `dreamer`: "Dreamer" in Fig. mainresult and Table levels; Table ablationmore "Dreamer" (BA).
+- `c-dreamer`: "C-Dreamer" in Fig. mainresult and Table levels; Table ablationmore
+  "Contrastive-Dreamer" (NCE).
+- `nongenerative-dreamer`: Table ablationmore "NonGenerative-Dreamer" (NWJ; InfoPower without
+  the empowerment objective).
+- `inverse-only`: Table ablationmore "Inverse only" (InfoPower without the I(O;Z) term).
 
 Paper references are LaTeX labels of infopower.tex: Fig. mainresult is the main comparison on
 natural-video distractors (the appendix calls it Figure 5), Fig. ablations the NWJ/NCE/-Policy
@@ -97,7 +109,8 @@ class AgentConfig:
     if not self.encoder_channels:
       raise ValueError("encoder_channels must name at least one conv layer")
     if not 0.0 <= self.lambda_ <= 1.0 or not 0.0 < self.discount <= 1.0:
-      raise ValueError(f"need 0 <= lambda_ <= 1 and 0 < discount <= 1, got {self.lambda_}, {self.discount}")
+      raise ValueError(f"need 0 <= lambda_ <= 1 and 0 < discount <= 1, "
+                       f"got {self.lambda_}, {self.discount}")
 
   def replace(self, **overrides) -> "AgentConfig":
     unknown = set(overrides) - {f.name for f in dataclasses.fields(self)}
