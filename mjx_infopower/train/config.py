@@ -163,9 +163,9 @@ PRESETS: dict[str, dict[str, Any]] = {
                   eval_every=40, sim_points=8, checkpoint_every=1, agent=_TINY_AGENT),
     # What `make run` runs: small but real, minutes on 2 CPU cores; prints returns, writes a curve
     # PNG and an eval video.
-    # Networks about a quarter of the paper's width.
-    "cpu-demo": dict(task="cartpole-balance", distractor="natural", env_steps=6_000,
-                     episode_steps=100, prefill_episodes=3, updates_per_iter=10, batch_size=8,
+    # Networks about a quarter of the paper's width; updates dominate on CPU (about 2 s each here).
+    "cpu-demo": dict(task="cartpole-balance", distractor="natural", env_steps=4_000,
+                     episode_steps=100, prefill_episodes=3, updates_per_iter=5, batch_size=4,
                      seq_len=16, eval_every=1_000, sim_points=32, checkpoint_every=5, seeds=2,
                      agent=dict(encoder_channels=(16, 32, 64, 128), deter=64, stoch=16, rssm_hidden=64,
                                 units=64, layers=2, critic_dim=32, horizon=10)),

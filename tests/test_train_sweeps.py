@@ -1,0 +1,35 @@
+"""Sweeps: every paper experiment plans its runs; Table 1's levels share one program per variant
+(seeds x levels vmapped through per-seed levels); --scale shrinks env steps."""
+import argparse
+
+import pytest
+
+from mjx_infopower.train import sweeps
+
+
+@pytest.mark.parametrize("name", sorted(sweeps.SWEEPS))
+def test_every_sweep_plans_valid_configs(name):
+  runs = sweeps.plan(name, seeds=4, scale=0.01, preset=None, overrides={})
+  assert runs
+  rows = sum(len(labels) for _, labels, _ in runs)
+  assert rows == len(sweeps.SWEEPS[name].rows)
+  for _, _, cfg in runs:
+    assert cfg.env_steps == 10_000 and cfg.seeds % 4 == 0
+
+
+def test_levels_are_vmapped_together():
+  runs = sweeps.plan("levels", seeds=2, scale=1.0, preset="debug", overrides={})
+  assert len(runs) == 4                                  # one program per variant
+  _, labels, cfg = runs[0]
+  assert cfg.seeds == 6 and cfg.per_seed == {"level": [1, 1, 2, 2, 3, 3]}
+  assert [lv for _, lv in labels] == ["L1", "L2", "L3"]
+
+
+def test_dry_run_lists_and_runs_nothing(tmp_path, capsys):
+  p = argparse.ArgumentParser()
+  sweeps.add_arguments(p)
+  args = p.parse_args(["clean", "--dry-run", "--scale", "0.001", "--logdir", str(tmp_path / "s")])
+  assert sweeps.main(args) == 0
+  out = capsys.readouterr().out
+  assert out.count("\n") == len(sweeps.SWEEPS["clean"].rows) and "env_steps=1,000" in out
+  assert not (tmp_path / "s").exists()
