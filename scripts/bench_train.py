@@ -24,7 +24,6 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mjx_infopower.train import config as config_lib  # noqa: E402
-from mjx_infopower.train import loop  # noqa: E402
 from mjx_infopower.train import program  # noqa: E402
 from mjx_infopower.train import sharding  # noqa: E402
 
@@ -44,8 +43,8 @@ def _time(fn, state, repeats):
 
 
 def bench(cfg, repeats):
-  env, eval_env = loop.make_env(cfg, "train"), loop.make_env(cfg, "test")
-  agent = loop.make_agent(cfg, env)
+  env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
+  agent = program.make_agent(cfg, env)
   ph = program.make_phases(cfg, env, eval_env, agent)
   mesh = sharding.make_mesh(cfg.seeds)
   sh = sharding.seed_sharding(mesh)

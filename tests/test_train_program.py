@@ -72,3 +72,16 @@ def test_bad_sizes_are_refused_with_the_field_name():
   with pytest.raises(ValueError, match="not a traced leaf"):
     init_fn, _, _ = _program(_cfg(seeds=1, per_seed={"empowerment_weight": [2.0]}))
     program.apply_hparams(FakeAgent().init(jax.random.PRNGKey(0)), {"nonexistent": 1.0})
+
+
+def test_k_envs_per_seed_fill_the_replay_in_episode_order():
+  cfg = _cfg(seeds=1, envs_per_seed=2, prefill_episodes=3)      # 2 prefill rounds of 2 episodes
+  init_fn, iteration_fn, _ = _program(cfg)
+  state = jax.jit(init_fn)(jax.random.PRNGKey(0))
+  assert int(state.replay.written) == 2 * 2 * 7 and int(state.env_steps) == 2 * 2 * 6 * 2
+  state, m = jax.jit(iteration_fn)(state)
+  assert int(state.replay.written) == 6 * 7 and int(state.env_steps) == 3 * 2 * 6 * 2
+  np.testing.assert_array_equal(np.asarray(state.replay.first[:42]), np.arange(42) % 7 == 0)
+  # the two parallel episodes of an iteration differ (own reset keys and noise)
+  obs = np.asarray(state.replay.obs[28:42]).reshape(2, 7, -1)
+  assert not np.array_equal(obs[0], obs[1])

@@ -37,21 +37,6 @@ from mjx_infopower.train import sharding
 TIMING_KEYS = ("fps", "updates_per_s", "time/iteration_s")
 
 
-def make_env(cfg: config_lib.TrainConfig, split: str):
-  """The env of the config (train split for collection, test split for evaluation)."""
-  from mjx_infopower import envs
-  return envs.make(cfg.task, image_size=cfg.image_size, action_repeat=cfg.action_repeat,
-                   distractor=None if cfg.distractor == "none" else cfg.distractor,
-                   video_dir=cfg.video_dir or None, level=cfg.level, grayscale=cfg.grayscale,
-                   split=split)
-
-
-def make_agent(cfg: config_lib.TrainConfig, env):
-  from mjx_infopower import agents
-  return agents.make(cfg.variant, obs_shape=(cfg.image_size, cfg.image_size, 3),
-                     action_size=env.action_size, **cfg.agent)
-
-
 class _StopFlag:
   """SIGINT / SIGTERM set a flag the loop checks between iterations; a second SIGINT aborts."""
 
@@ -108,7 +93,7 @@ def _records(cfg, env_steps, iteration, metrics: dict, extra: dict) -> list[dict
 
 
 def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
-        env_factory: Callable = make_env, agent_factory: Callable = make_agent) -> dict:
+        env_factory: Callable = program.make_env, agent_factory: Callable = program.make_agent) -> dict:
   """Trains `cfg.seeds` seeds as one program; returns the summary (also in summary.json)."""
   cfg.check()
   sharding.maybe_initialize_distributed(cfg)

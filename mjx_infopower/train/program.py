@@ -59,8 +59,28 @@ def apply_hparams(agent_state, hparams: dict[str, jax.Array]):
   return agent_state
 
 
-def make_train(cfg: config_lib.TrainConfig, env, eval_env, agent):
-  """Returns (init_fn, iteration_fn, eval_fn) for one seed; all pure, jittable and vmappable."""
+def make_env(cfg: config_lib.TrainConfig, split: str):
+  """The env of the config (train split for collection, test split for evaluation)."""
+  from mjx_infopower import envs
+  return envs.make(cfg.task, image_size=cfg.image_size, action_repeat=cfg.action_repeat,
+                   distractor=None if cfg.distractor == "none" else cfg.distractor,
+                   video_dir=cfg.video_dir or None, level=cfg.level, grayscale=cfg.grayscale,
+                   split=split)
+
+
+def make_agent(cfg: config_lib.TrainConfig, env):
+  from mjx_infopower import agents
+  return agents.make(cfg.variant, obs_shape=(cfg.image_size, cfg.image_size, 3),
+                     action_size=env.action_size, **cfg.agent)
+
+
+def make_train(cfg: config_lib.TrainConfig, env=None, eval_env=None, agent=None):
+  """Returns (init_fn, iteration_fn, eval_fn) for one seed; all pure, jittable and vmappable.
+
+  env / eval_env / agent default to the config's (train split, test split, cfg.variant)."""
+  env = env if env is not None else make_env(cfg, "train")
+  eval_env = eval_env if eval_env is not None else make_env(cfg, "test")
+  agent = agent if agent is not None else make_agent(cfg, env)
   phases = make_phases(cfg, env, eval_env, agent)
   return phases["init"], phases["iteration"], phases["eval"]
 
