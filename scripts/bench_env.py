@@ -157,7 +157,7 @@ def bench_warp(batch: int, args) -> dict:
   dt = time.perf_counter() - t0
   return {"pipeline": "playground-vision+warp", "task": "cartpole-balance", "mode": "render", "batch": batch,
           "frames_per_s": batch * args.warp_steps / dt, "seconds_per_call": dt, "compile_s": compile_s,
-          "device": str(jax.devices()[0].platform), "note": f"ctrl_dt {env.ctrl_dt} (vision config)"}
+          "device": str(jax.devices()[0].platform), "note": f"control dt {env.dt} s (Playground vision config), grey frame stack"}
 
 
 def _guard(fn, *a, label: str):

@@ -243,3 +243,31 @@ def test_initial_states_do_not_penetrate(task):
     with physics.reset_context():
       physics.data.qpos[:] = qpos
     assert physics.data.ncon == 0, (task, qpos)
+
+
+def test_auto_reset_spare_is_refilled_with_accepted_states():
+  """ball_in_cup keeps a spare initial state for auto-reset: used on a new episode, then refilled
+  one candidate per step with non-penetrating states only."""
+  from dm_control import suite  # pylint: disable=g-import-not-at-top
+  r = rollout("ball_in_cup-catch")
+  env = r.env
+  info = jax.tree.map(lambda x: x[0], r.first.info)
+  assert bool(info["spare_ok"])
+  nxt = compiled(env._next_initial_state, info, jax.random.PRNGKey(0), jnp.ones((), bool))  # pylint: disable=protected-access
+  used, upd = nxt(info, jax.random.PRNGKey(0), jnp.ones((), bool))
+  np.testing.assert_array_equal(used.qpos, info["spare_init"].qpos)  # a new episode uses the spare
+  physics = suite.load("ball_in_cup", "catch", task_kwargs={"random": 0}).physics
+  info = dict(info, **upd)
+  filled = 0
+  for i in range(40):
+    before = np.asarray(info["spare_init"].qpos)
+    _, upd = nxt(info, jax.random.PRNGKey(i + 1), jnp.zeros((), bool))
+    if bool(info["spare_ok"]):  # a valid spare is kept until used
+      np.testing.assert_array_equal(upd["spare_init"].qpos, before)
+    info = dict(info, **upd)
+    if bool(info["spare_ok"]):
+      filled += 1
+      with physics.reset_context():
+        physics.data.qpos[:] = np.asarray(info["spare_init"].qpos)
+      assert physics.data.ncon == 0
+  assert filled > 30

@@ -102,18 +102,21 @@ def randomize_limited_and_rotational_joints(mj_model: mujoco.MjModel) -> Callabl
   return sample
 
 
-def first_non_penetrating(mjx_model: mjx.Model, template: mjx.Data, candidate: Sampler,
-                          n: int = N_CANDIDATES) -> Sampler:
-  """Rejection sampling made jittable: draw `n` candidates, keep the first without contacts.
+def non_penetrating(mjx_model: mjx.Model, template: mjx.Data) -> Callable[[Init], jax.Array]:
+  """`init -> bool`: no geom pair penetrates (one kinematics + collision pass, no dynamics)."""
+  return lambda init: ~physics.is_penetrating(mjx_model, data_from_init(mjx_model, template, init))
 
-  Cost: `n` kinematics + collision passes (no dynamics). If all `n` penetrate (probability
-  < 1e-9 here) the last candidate is used.
+
+def first_accepted(candidate: Sampler, accept: Callable[[Init], jax.Array], n: int = N_CANDIDATES) -> Sampler:
+  """Rejection sampling made jittable: draw `n` candidates, keep the first accepted one.
+
+  Cost: `n` candidates and checks. If none is accepted (probability < 1e-9 here) the last is used.
   """
 
   def sample(rng: jax.Array) -> Init:
     inits = jax.vmap(candidate)(jax.random.split(rng, n))
-    bad = jax.vmap(lambda i: physics.is_penetrating(mjx_model, data_from_init(mjx_model, template, i)))(inits)
-    idx = jnp.where(jnp.all(bad), n - 1, jnp.argmin(bad))
+    ok = jax.vmap(accept)(inits)
+    idx = jnp.where(jnp.any(ok), jnp.argmax(ok), n - 1)
     return jax.tree.map(lambda x: x[idx], inits)
 
   return sample

@@ -10,14 +10,16 @@ dm_control does), then one render of the state the agent is in and one composite
 
 Auto-reset: the step after the one that returned `done=1` starts a new episode (reward 0, action
 ignored, `info["first"]=True`). It costs no reset and no second render: the next episode's initial
-state is *sampled* every step (a few random numbers; ball_in_cup and finger add 16
-kinematics+collision passes for dm_control's rejection of penetrating states) and swapped into
-`data` with a `where` before the step's final kinematics pass, so the one render of the step draws
-whichever state the agent ends up in. Under `vmap` the physics of the (discarded) stepped state is
-computed as well, as in any batched auto-reset. cheetah's initial state needs 200 settling
-substeps (dm_control), too much per step: there auto-reset reuses a settled state drawn at
-`reset` (brax's AutoResetWrapper behaviour); `reset` itself always draws fresh ones. The trainer
-calls `reset` per episode and does not rely on auto-reset.
+state is *sampled* every step (a few random numbers) and swapped into the state fields of `data`
+(qpos, qvel, act, mocap, time, warm start: a select over a few hundred floats) before the step's
+final kinematics pass, so the one render of the step draws whichever state the agent ends up in.
+Under `vmap` the physics of the (discarded) stepped state is computed as well, as in any batched
+auto-reset. Two exceptions keep the per-step cost at that: finger and ball_in_cup reject
+penetrating initial states (dm_control), so they keep a spare initial state in `info` and refill it
+with one candidate + one kinematics/collision pass per step; cheetah's initial state needs 200
+settling substeps, so its auto-reset reuses a settled state drawn at `reset` (brax's
+AutoResetWrapper behaviour). `reset` itself always draws fresh ones. The trainer calls `reset`
+per episode and does not rely on auto-reset.
 """
 
 from __future__ import annotations
@@ -158,8 +160,10 @@ class PixelEnv:
     _, data = self._prepare(k_init)
     info = {"rng": k_next, "steps": jnp.zeros((), jnp.int32), "first": jnp.ones((), bool),
             "qpos": data.qpos, "qvel": data.qvel}
-    if self._task.spec.settle_steps:
+    if self._task.spec.settle_steps or self._task.propose is not None:
       info["spare_init"] = self._prepare(k_spare)[0]
+    if self._task.propose is not None:
+      info["spare_ok"] = jnp.ones((), bool)
     dstate = None
     if self._distractor is not None:
       dstate = self._distractor.init(k_dist, level=level)
@@ -186,7 +190,7 @@ class PixelEnv:
 
     # Auto-reset: the next episode's initial state is swapped into the state fields (not the
     # derived ones, which step1/step2 recompute) just before the last kinematics pass.
-    spare = state.info["spare_init"] if self._task.spec.settle_steps else self._task.sample_init(k_init)
+    spare, spare_info = self._next_initial_state(state.info, k_init, new_episode)
 
     def substep(carry, i):
       d, r = carry
@@ -206,7 +210,7 @@ class PixelEnv:
     reward = jnp.where(new_episode | unstable, 0.0, reward)
     metrics = jax.tree.map(lambda x: jnp.where(new_episode, jnp.zeros_like(x), x), metrics)
 
-    info = dict(state.info, rng=rng, steps=steps, first=new_episode, qpos=data.qpos, qvel=data.qvel)
+    info = dict(state.info, rng=rng, steps=steps, first=new_episode, qpos=data.qpos, qvel=data.qvel, **spare_info)
     if self._distractor is not None:
       old = state.info["distractor"]
       dstate = jax.tree.map(lambda a, b: jnp.where(new_episode, a, b),
@@ -214,6 +218,26 @@ class PixelEnv:
       info["distractor"] = dstate
     return State(data=data, obs=state.obs, reward=reward.astype(jnp.float32),
                  done=done.astype(jnp.float32), metrics=metrics, info=info)
+
+  def _next_initial_state(self, info, rng, new_episode):
+    """(initial state auto-reset would start from now, updated spare-state info entries).
+
+    Most tasks: a fresh draw (random numbers only). cheetah: the settled spare from `reset`.
+    finger, ball_in_cup (rejection-sampled): a spare kept in `info`, refilled with one
+    candidate + collision check per step (instead of 16 at once) after it has been used.
+    """
+    task = self._task
+    if task.spec.settle_steps:
+      return info["spare_init"], {}
+    if task.propose is None:
+      return task.sample_init(rng), {}
+    spare, ok = info["spare_init"], info["spare_ok"]
+    candidate = task.propose(rng)
+    accepted = task.accept(candidate)
+    take = new_episode | (~ok & accepted)
+    new_spare = jax.tree.map(lambda c, s: jnp.where(take, c, s), candidate, spare)
+    new_ok = jnp.where(new_episode, accepted, ok | accepted)
+    return spare, {"spare_init": new_spare, "spare_ok": new_ok}
 
   def render(self, state: State) -> dict[str, jax.Array]:
     """{"rgb": uint8[H,W,3], "segmentation": int32[H,W]} of `state`, without distractors."""

@@ -54,8 +54,12 @@ class TaskPhysics:
   mj_model: mujoco.MjModel
   mjx_model: mjx.Model
   n_substeps: int
-  sample_init: initial_states.Sampler
+  sample_init: initial_states.Sampler  # a complete draw from the initial-state distribution
   reward: RewardFn
+  # For rejection-sampled distributions: one candidate and its acceptance test, so auto-reset
+  # can refill a spare initial state one candidate per step instead of N_CANDIDATES at once.
+  propose: initial_states.Sampler | None = None
+  accept: Callable[[initial_states.Init], jax.Array] | None = None
 
 
 _SPECS = [
@@ -103,21 +107,22 @@ def _playground_reward(pg_env: Any) -> RewardFn:
   return reward
 
 
-def _sampler(spec: TaskSpec, mj_model: mujoco.MjModel, mjx_model: mjx.Model) -> initial_states.Sampler:
+def _samplers(spec: TaskSpec, mj_model: mujoco.MjModel, mjx_model: mjx.Model):
+  """(sample_init, propose, accept) of the task's initial-state distribution."""
   domain = spec.name.split("-")[0]
   if domain in ("walker", "hopper", "cheetah"):
-    return initial_states.joints_sampler(mj_model)
-  template = mjx.make_data(mjx_model)
-  if domain == "finger":
-    return initial_states.first_non_penetrating(mjx_model, template, initial_states.joints_sampler(mj_model))
-  if domain == "ball_in_cup":
-    return initial_states.first_non_penetrating(mjx_model, template, initial_states.ball_in_cup_candidate(mj_model))
+    return initial_states.joints_sampler(mj_model), None, None
+  if domain in ("finger", "ball_in_cup"):
+    propose = (initial_states.joints_sampler(mj_model) if domain == "finger"
+               else initial_states.ball_in_cup_candidate(mj_model))
+    accept = initial_states.non_penetrating(mjx_model, mjx.make_data(mjx_model))
+    return initial_states.first_accepted(propose, accept), propose, accept
   if domain == "cartpole":
-    return initial_states.cartpole_sampler(mj_model, swing_up=spec.name.endswith("swingup"))
+    return initial_states.cartpole_sampler(mj_model, swing_up=spec.name.endswith("swingup")), None, None
   if domain == "reacher":
-    return initial_states.reacher_sampler(mj_model)
+    return initial_states.reacher_sampler(mj_model), None, None
   if domain == "quadruped":
-    return quadruped.sampler(mj_model)
+    return quadruped.sampler(mj_model), None, None
   raise NotImplementedError(f"no initial-state sampler for {spec.name}")
 
 
@@ -147,8 +152,9 @@ def build(spec: TaskSpec) -> TaskPhysics:
     raise AssertionError(f"{spec.name}: model timestep {mj_model.opt.timestep} != {spec.sim_dt}")
   if spec.camera >= mj_model.ncam:
     raise ValueError(f"{spec.name}: camera {spec.camera} but the model has {mj_model.ncam} cameras")
+  sample_init, propose, accept = _samplers(spec, mj_model, mjx_model)
   return TaskPhysics(spec=spec, mj_model=mj_model, mjx_model=mjx_model, n_substeps=_n_substeps(spec),
-                     sample_init=_sampler(spec, mj_model, mjx_model), reward=reward)
+                     sample_init=sample_init, reward=reward, propose=propose, accept=accept)
 
 
 def settle(task: TaskPhysics, data: mjx.Data) -> mjx.Data:
