@@ -105,6 +105,7 @@ def main(argv=None):
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
+  p.add_argument("--conv-impl", default="patches", help="comma-separated AgentConfig.conv_impl values")
   p.add_argument("--out", default="results.json")
   args = p.parse_args(argv)
 
@@ -121,12 +122,14 @@ def main(argv=None):
   print(header + "\n" + "-" * len(header))
   rows = []
   for variant in args.variants.split(","):
+   for impl in args.conv_impl.split(","):
     for dtype in args.dtypes.split(","):
       for s in configs:
-        r = bench_one(variant, dtype, s, args, overrides)
+        r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
+        r["conv_impl"] = impl
         rows.append(r)
         tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-        print(f"{variant:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+        print(f"{variant[:16] + ':' + impl[:3]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
               f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
               flush=True)
   print("(* = one seed without vmap)")

@@ -12,6 +12,8 @@ from typing import Any, Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
+from mjx_infopower.agents import conv
+
 Dtype = Any
 
 
@@ -55,14 +57,19 @@ class Encoder(nn.Module):
   channels: Sequence[int] = (32, 64, 128, 256)
   kernel: int = 4
   dtype: Dtype = jnp.float32
+  conv_impl: str = "patches"   # "patches": agents/conv.PatchConv (same params); "lax": nn.Conv
 
   @nn.compact
   def __call__(self, obs):
     lead = obs.shape[:-3]
     x = preprocess(obs).reshape((-1,) + obs.shape[-3:]).astype(self.dtype)
-    for c in self.channels:
-      x = nn.relu(nn.Conv(c, (self.kernel, self.kernel), strides=(2, 2), padding="VALID",
-                          dtype=self.dtype)(x))
+    k = (self.kernel, self.kernel)
+    for i, c in enumerate(self.channels):
+      if self.conv_impl == "patches":
+        layer = conv.PatchConv(c, k, strides=(2, 2), dtype=self.dtype, name=f"Conv_{i}")
+      else:
+        layer = nn.Conv(c, k, strides=(2, 2), padding="VALID", dtype=self.dtype, name=f"Conv_{i}")
+      x = nn.relu(layer(x))
     return x.reshape(lead + (-1,))
 
 

@@ -52,7 +52,8 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
   dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
   mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt)
   return Nets(
-      encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt),
+      encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt,
+                               conv_impl=cfg.conv_impl),
       rssm=rssm.RSSM(cfg.deter, cfg.stoch, cfg.rssm_hidden, cfg.min_std, dtype=dt),
       reward=networks.MLP(1, **mlp),
       inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
