@@ -177,11 +177,18 @@ def main(argv=None) -> int:
   batches = [int(b) for b in args.batch_sizes.split(",") if b]
   modes = [m for m in args.modes.split(",") if m]
   rows, failures = [], []
+  mach = machine()
+
+  def save():  # after every row, so an interrupted run keeps what it measured
+    with open(args.out, "w") as fh:
+      json.dump({"machine": mach, "args": vars(args), "rows": rows, "unavailable": failures}, fh, indent=1)
+
   for task in tasks:
     for mode in modes:
       for batch in batches:
         r = _guard(bench_ours, task, batch, mode, args, label=f"ours {task} {mode} B={batch}")
         (failures if "error" in r else rows).append(r)
+        save()
         if "error" not in r:
           print(f"  ours {task:24s} {mode:9s} B={batch:5d} {r['frames_per_s']:12.0f} frames/s  "
                 f"(compile {r['compile_s']:.1f}s)", flush=True)
@@ -203,9 +210,7 @@ def main(argv=None) -> int:
     print(f"{r['pipeline']:26s} {r['task']:24s} {r['mode']:9s} {r['batch']:6d} {r['frames_per_s']:12.0f} {r['compile_s']:10.1f}")
   for f in failures:
     print(f"{f['label']}: unavailable ({f['error'].splitlines()[0][:120]})")
-  result = {"machine": machine(), "args": vars(args), "rows": rows, "unavailable": failures}
-  with open(args.out, "w") as fh:
-    json.dump(result, fh, indent=1)
+  save()
   print(f"wrote {args.out}")
   return 0
 
