@@ -54,7 +54,15 @@ def rollout(task: str) -> Rollout:
   return Rollout(env, first, states, np.asarray(actions))
 
 
-@pytest.mark.parametrize("task", sorted(envs.TASKS))
+# Tasks that share their model with a sibling differ only in reward / initial state: their full
+# env compile runs with `-m slow`; by default their rewards are checked on the sibling's states.
+SIBLINGS = {"walker-stand": "walker-walk", "walker-run": "walker-walk", "hopper-hop": "hopper-stand",
+            "cartpole-balance": "cartpole-balance_sparse", "cartpole-swingup": "cartpole-balance_sparse",
+            "quadruped-run": "quadruped-walk"}
+
+
+@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.slow) if t in SIBLINGS else t
+                                  for t in sorted(envs.TASKS)])
 def test_task_resets_steps_renders(task):
   r = rollout(task)
   env, s0, ss = r.env, r.first, r.states

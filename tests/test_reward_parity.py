@@ -1,7 +1,8 @@
 """Reward parity with dm_control (the reference), >= 50 random states per task, within 1e-3.
 
 The states are the ones the env visits (tests/test_envs.py `rollout`: B random initial states x T
-random-action steps, action_repeat=1, so each reward is one control step's). For each we set the
+random-action steps, action_repeat=1, so each reward is one control step's; for tasks sharing a
+model with a sibling, e.g. walker-run, the sibling's states with the task's reward function). For each we set the
 same qpos, qvel, ctrl (act, target) in dm_control's physics, call `physics.forward()` and the
 task's `get_reward`, and compare with the env's reward. This also checks that the env evaluates
 rewards on the kinematics after the step (Playground's stale ones are up to 5e-3 off).
@@ -9,6 +10,7 @@ rewards on the kinematics after the step (Playground's stale ones are up to 5e-3
 
 import functools
 
+import jax
 import numpy as np
 import pytest
 from dm_control import suite
@@ -43,15 +45,22 @@ def dm_rewards(task: str, qpos, qvel, ctrl, act, mocap_pos):
   return np.asarray(out)
 
 
+def _sibling_rewards(task: str, data, actions):
+  """`task`'s reward on states its model-sharing sibling visited (vmapped, jitted reward only)."""
+  reward = envs._physics(task).reward  # pylint: disable=protected-access
+  return np.asarray(jax.jit(jax.vmap(lambda d, a: reward(d, a)[0]))(data, actions))
+
+
 @pytest.mark.parametrize("task", sorted(envs.TASKS))
 def test_reward_matches_dm_control(task):
-  r = test_envs.rollout(task)
-  d = r.states.data
+  sibling = test_envs.SIBLINGS.get(task)
+  r = test_envs.rollout(sibling or task)
   n = test_envs.T * test_envs.B
   flat = lambda x: np.asarray(x).reshape((n,) + np.asarray(x).shape[2:])
-  qpos, qvel, act, mocap = flat(d.qpos), flat(d.qvel), flat(d.act), flat(d.mocap_pos)
+  d = jax.tree.map(flat, r.states.data)
+  qpos, qvel, act, mocap = d.qpos, d.qvel, d.act, d.mocap_pos
   ctrl = flat(r.actions)
-  ours = flat(r.states.reward)
+  ours = _sibling_rewards(task, d, ctrl) if sibling else flat(r.states.reward)
   assert len(ours) >= 50
   ref = dm_rewards(task, qpos, qvel, ctrl, act, mocap)
   err = np.abs(ours - ref)
