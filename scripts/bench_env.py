@@ -42,6 +42,7 @@ def parse_args(argv=None):
   p.add_argument("--dm-control-steps", type=int, default=200, help="agent steps for the CPU baseline (0: skip)")
   p.add_argument("--warp-steps", type=int, default=50, help="agent steps for Playground+Warp (0: skip)")
   p.add_argument("--mujoco-gl", default=os.environ.get("MUJOCO_GL") or ("egl" if shutil.which("nvidia-smi") else "osmesa"))
+  p.add_argument("--shadows", type=int, default=1, help="1: renderer shadow rays (default), 0: none")
   p.add_argument("--out", default="results.json")
   return p.parse_args(argv)
 
@@ -69,7 +70,8 @@ def bench_ours(task: str, batch: int, mode: str, args) -> dict:
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   env = envs.make(task, image_size=args.image_size, action_repeat=args.action_repeat,
-                  distractor=args.distractor if mode == "composite" else None)
+                  distractor=args.distractor if mode == "composite" else None,
+                  shadows=bool(args.shadows))
 
   def one(s, a):
     if mode == "physics":

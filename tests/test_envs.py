@@ -279,3 +279,15 @@ def test_auto_reset_spare_is_refilled_with_accepted_states():
         physics.data.qpos[:] = np.asarray(info["spare_init"].qpos)
       assert physics.data.ncon == 0
   assert filled > 30
+
+
+def test_shadows_off_changes_only_shading():
+  """`shadows=False` (the faster renderer) sees the same geometry and never draws darker."""
+  key = jax.random.PRNGKey(11)
+  out = {}
+  for shadows in (True, False):
+    env = envs.make("walker-walk", image_size=SIZE, shadows=shadows)
+    out[shadows] = compiled(lambda k, env=env: env.render(env.reset(k)), key)(key)
+  np.testing.assert_array_equal(out[True]["segmentation"], out[False]["segmentation"])
+  lit, shadowed = np.asarray(out[False]["rgb"], int), np.asarray(out[True]["rgb"], int)
+  assert (shadowed <= lit + 1).all(), "a shadow made a pixel brighter"

@@ -50,6 +50,8 @@ class EnvConfig:
   video_dir: str | None = None     # videos for "natural" (None: procedural videos)
   level: int = 3                   # distractor level 1, 2, 3 (window 32, 40, 64 px at 64x64)
   grayscale: bool = False          # grey distractor videos (Kinetics setting, Table 2)
+  shadows: bool = True             # renderer shadow rays (as MuJoCo draws them); False is ~1.6x
+                                   # faster to render on an H100 (BENCHMARKS.md)
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
@@ -76,7 +78,8 @@ class PixelEnv:
     self._config = config
     self._template = mjx.make_data(task.mjx_model)
     size = config.image_size
-    self._renderer = render_lib.make_renderer(task.mj_model, camera=task.spec.camera, height=size, width=size)
+    self._renderer = render_lib.make_renderer(task.mj_model, camera=task.spec.camera, height=size, width=size,
+                                              shadows=config.shadows)
     self._distractor = None
     if config.distractor is not None:
       from mjx_infopower import distractors  # pylint: disable=g-import-not-at-top  (imports envs)
