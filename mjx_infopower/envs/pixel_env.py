@@ -195,16 +195,22 @@ class PixelEnv:
     # derived ones, which step1/step2 recompute) just before the last kinematics pass.
     spare, spare_info = self._next_initial_state(state.info, k_init, new_episode)
 
-    def substep(carry, i):
+    def control_step(carry, j):
+      """n physics substeps, then the reward on the kinematics after them (dm_control's)."""
       d, r = carry
-      d = physics.step2(m, d)
-      d = _swap_in(d, spare, self._template.mocap_quat, new_episode & (i == total - 1))
-      d = physics.step1(m, d)
+
+      def substep(d, i):
+        d = physics.step2(m, d)
+        d = _swap_in(d, spare, self._template.mocap_quat, new_episode & (j * n + i == total - 1))
+        return physics.step1(m, d), None
+
+      d, _ = jax.lax.scan(substep, d, jnp.arange(n))
       r_ctrl, metrics = self._task.reward(d, action)
-      return (d, r + jnp.where((i + 1) % n == 0, r_ctrl, 0.0)), metrics
+      return (d, r + r_ctrl), metrics
 
     data = state.data.replace(ctrl=action.astype(state.data.ctrl.dtype))
-    (data, reward), metrics = jax.lax.scan(substep, (data, jnp.zeros(())), jnp.arange(total))
+    (data, reward), metrics = jax.lax.scan(control_step, (data, jnp.zeros(())),
+                                           jnp.arange(self._config.action_repeat))
     metrics = jax.tree.map(lambda x: x[-1], metrics)
 
     unstable = jnp.isnan(data.qpos).any() | jnp.isnan(data.qvel).any() | jnp.isnan(reward)
