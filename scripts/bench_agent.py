@@ -17,6 +17,7 @@ CPU smoke:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import platform
 import time
@@ -121,17 +122,16 @@ def main(argv=None):
            f"{'ms/upd':>8s} {'compile s':>9s}"
   print(header + "\n" + "-" * len(header))
   rows = []
-  for variant in args.variants.split(","):
-   for impl in args.conv_impl.split(","):
-    for dtype in args.dtypes.split(","):
-      for s in configs:
-        r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
-        r["conv_impl"] = impl
-        rows.append(r)
-        tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-        print(f"{variant[:16] + ':' + impl[:3]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
-              f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
-              flush=True)
+  grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
+                           args.dtypes.split(","), configs)
+  for variant, impl, dtype, s in grid:
+    r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
+    r["conv_impl"] = impl
+    rows.append(r)
+    tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
+    print(f"{variant[:16] + ':' + impl[:3]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+          f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
+          flush=True)
   print("(* = one seed without vmap)")
   meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
           "host": platform.processor() or platform.machine(), "args": vars(args)}
