@@ -86,22 +86,25 @@ class Agent:
     params = ts.params
 
     grad_fn = jax.value_and_grad(world_model.model_loss, argnums=2, has_aux=True)
-    (_, (post, metrics, c_seq)), g_model = grad_fn(
-        nets, cfg, params["model"], params["actor"], batch, ts.lam, ts.c0, k_model)
+    with jax.named_scope("model_loss"):
+      (_, (post, metrics, c_seq)), g_model = grad_fn(
+          nets, cfg, params["model"], params["actor"], batch, ts.lam, ts.c0, k_model)
     lam = world_model.dual_update(cfg, ts.lam, c_seq, ts.c0)
 
     start = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), post)  # [B*T, .]
     beh_grad = jax.grad(behavior.behavior_loss, argnums=(2, 3), has_aux=True)
-    (g_actor, g_value), beh_metrics = beh_grad(nets, cfg, params["actor"], params["value"],
-                                               params["model"], start, ts.emp_weight, k_beh)
+    with jax.named_scope("behavior"):
+      (g_actor, g_value), beh_metrics = beh_grad(nets, cfg, params["actor"], params["value"],
+                                                 params["model"], start, ts.emp_weight, k_beh)
     metrics.update(beh_metrics)
 
     grads = {"model": g_model, "actor": g_actor, "value": g_value}
     new_params, new_opt = {}, {}
     for k in ("model", "actor", "value"):
-      upd, new_opt[k] = self.opt[k].update(grads[k], ts.opt_state[k], params[k])
-      new_params[k] = optax.apply_updates(params[k], upd)
-      metrics["grad_norm/" + k] = _global_norm(grads[k])
+      with jax.named_scope("optimizer"):
+        upd, new_opt[k] = self.opt[k].update(grads[k], ts.opt_state[k], params[k])
+        new_params[k] = optax.apply_updates(params[k], upd)
+        metrics["grad_norm/" + k] = _global_norm(grads[k])
     metrics.update({"dual/lambda": lam, "constraint/c0": ts.c0})
     metrics = {k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()}
     new_ts = ts.replace(params=new_params, opt_state=new_opt, lam=lam, step=ts.step + 1)

@@ -57,9 +57,10 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   model_params = jax.lax.stop_gradient(model_params)
   start = jax.lax.stop_gradient(start)
   H = cfg.horizon
-  states, actions, log_pi = rssm.imagine(nets.rssm, model_params["rssm"], start,
-                                         make_policy(nets, actor_params), H,
-                                         nets.actor.action_size, rng, cfg.scan_unroll)
+  with jax.named_scope("imagine"):
+    states, actions, log_pi = rssm.imagine(nets.rssm, model_params["rssm"], start,
+                                           make_policy(nets, actor_params), H,
+                                           nets.actor.action_size, rng, cfg.scan_unroll)
   feat = rssm.feature(states)                                                  # [H + 1, N, D]
   N = feat.shape[1]
   reward = nets.reward.apply(model_params["reward"], feat[1:])[..., 0]         # [H, N]
@@ -73,7 +74,8 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   value = nets.value.apply(jax.lax.stop_gradient(value_params), feat[1:])[..., 0]  # [H, N]
   assert reward.shape == value.shape == (H, N), (reward.shape, value.shape, (H, N))
   # Dreamer: returns for states 1..H-1, bootstrapped with V(z_H).
-  returns = lambda_return(reward[:-1], value[:-1], value[-1], cfg.discount, cfg.lambda_)
+  with jax.named_scope("returns"):
+    returns = lambda_return(reward[:-1], value[:-1], value[-1], cfg.discount, cfg.lambda_)
   weight = cfg.discount ** jnp.arange(H - 1, dtype=jnp.float32)[:, None]      # [H-1, 1]
   actor_loss = -jnp.mean(weight * returns)
   value_pred = nets.value.apply(value_params, jax.lax.stop_gradient(feat[1:-1]))[..., 0]

@@ -105,9 +105,11 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   assert obs.shape[:2] == (B, T) and action.shape[:2] == (B, T) and reward.shape == (B, T), (
       obs.shape, action.shape, reward.shape, (B, T))
   k_obs, k_ent = jax.random.split(rng)
-  embed = nets.encoder.apply(model_params["encoder"], obs)                       # [B, T, E]
-  post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs,
-                             unroll=cfg.scan_unroll)
+  with jax.named_scope("encoder"):
+    embed = nets.encoder.apply(model_params["encoder"], obs)                     # [B, T, E]
+  with jax.named_scope("observe"):
+    post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs,
+                               unroll=cfg.scan_unroll)
   feat = rssm.feature(post)                                                      # [B, T, D]
   metrics = {}
 
@@ -115,31 +117,35 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   kl = dists.gaussian_kl(post["mean"], post["std"], prior["mean"], prior["std"])  # [B, T]
   kl_clipped, kl_mean = bounds.kl_free_nats(kl, cfg.free_nats)
   # Reward term: log q(r | z), unit-variance Gaussian.
-  reward_ll = dists.gaussian_log_prob(reward[..., None],
-                                      nets.reward.apply(model_params["reward"], feat), 1.0)
+  with jax.named_scope("reward_head"):
+    reward_ll = dists.gaussian_log_prob(reward[..., None],
+                                        nets.reward.apply(model_params["reward"], feat), 1.0)
   c_seq = T * (jnp.mean(reward_ll) - kl_clipped)
   metrics.update({"loss/kl": kl_mean, "loss/reward": jnp.mean(reward_ll)})
 
   if nets.inverse is not None:   # empowerment: log q(a_{t-1} | z_t, z_{t-1}) + H(pi(. | z_{t-1}))
-    valid = jnp.logical_not(first[:, 1:]).astype(jnp.float32)                    # [B, T-1]
-    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[:, 1:],
-                                         feat[:, :-1], action[:, 1:])
-    mean, std = nets.actor.apply(jax.lax.stop_gradient(actor_params), feat[:, :-1])
-    _, log_pi = dists.tanh_gaussian_sample(k_ent, mean, std)
-    emp = empowerment.bound(log_q, log_pi)                                       # [B, T-1]
-    c_seq = c_seq + jnp.mean(jnp.sum(valid * emp, axis=1))
-    n_valid = jnp.maximum(jnp.sum(valid), 1.0)
-    metrics.update({"loss/inverse": jnp.sum(valid * log_q) / n_valid,
-                    "loss/entropy": -jnp.sum(valid * log_pi) / n_valid})
+    with jax.named_scope("inverse"):
+      valid = jnp.logical_not(first[:, 1:]).astype(jnp.float32)                    # [B, T-1]
+      log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[:, 1:],
+                                           feat[:, :-1], action[:, 1:])
+      mean, std = nets.actor.apply(jax.lax.stop_gradient(actor_params), feat[:, :-1])
+      _, log_pi = dists.tanh_gaussian_sample(k_ent, mean, std)
+      emp = empowerment.bound(log_q, log_pi)                                       # [B, T-1]
+      c_seq = c_seq + jnp.mean(jnp.sum(valid * emp, axis=1))
+      n_valid = jnp.maximum(jnp.sum(valid), 1.0)
+      metrics.update({"loss/inverse": jnp.sum(valid * log_q) / n_valid,
+                      "loss/entropy": -jnp.sum(valid * log_pi) / n_valid})
 
   # Observation term I(o_t; z_t), estimated per step.
   if cfg.obs_bound in ("nwj", "nce"):
-    scores = nets.critic.apply(model_params["critic"], feat.reshape(B * T, -1),
-                               embed.reshape(B * T, -1))
-    i_step = bounds.nwj(scores) if cfg.obs_bound == "nwj" else bounds.infonce(scores)
+    with jax.named_scope("obs_bound"):
+      scores = nets.critic.apply(model_params["critic"], feat.reshape(B * T, -1),
+                                 embed.reshape(B * T, -1))
+      i_step = bounds.nwj(scores) if cfg.obs_bound == "nwj" else bounds.infonce(scores)
   elif cfg.obs_bound == "ba":
-    recon = nets.decoder.apply(model_params["decoder"], feat)
-    i_step = jnp.mean(bounds.ba_log_likelihood(networks.preprocess(obs), recon))
+    with jax.named_scope("decoder"):
+      recon = nets.decoder.apply(model_params["decoder"], feat)
+      i_step = jnp.mean(bounds.ba_log_likelihood(networks.preprocess(obs), recon))
   else:
     i_step = jnp.zeros((), jnp.float32)
   if cfg.obs_bound != "none":
