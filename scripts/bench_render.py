@@ -3,12 +3,13 @@
     PYTHONPATH=. .venv/bin/python scripts/bench_render.py --task walker-walk --batch 1 64 \
         --size 64 --out results.json
 
-Prints a table (task, batch, shadows, fusion barriers, compile s, frames/s, ms per batch) and
-writes it as JSON. On GPU try e.g. `--batch 1024 8192 --barriers both`.
+Prints a table (task, batch, shadows, fusion barriers, culling, compile s, frames/s, ms per batch)
+and writes it as JSON. On GPU try e.g. `--batch 1024 8192 --barriers both --cull both`.
 States are random joint configurations posed by MuJoCo; the timing excludes physics.
 """
 
 import argparse
+import itertools
 import json
 import time
 
@@ -39,9 +40,10 @@ def posed_batch(m, batch, seed=0):
   return mjx.put_data(m, d, impl="jax"), {k: jnp.asarray(np.stack(v)) for k, v in fields.items()}
 
 
-def bench(m, camera, batch, size, shadows, barriers, iters):
+def bench(m, camera, batch, size, shadows, barriers, iters, cull=False, cull_tile=8, cull_k=2):
   renderer = render.make_renderer(m, camera=camera, height=size, width=size, shadows=shadows,
-                                  fusion_barriers=barriers)
+                                  fusion_barriers=barriers, cull=cull, cull_tile=cull_tile,
+                                  cull_k=cull_k)
   template, fields = posed_batch(m, batch)
   fn = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))
   t0 = time.perf_counter()
@@ -54,7 +56,7 @@ def bench(m, camera, batch, size, shadows, barriers, iters):
   jax.block_until_ready(out)
   dt = (time.perf_counter() - t0) / iters
   return {"batch": batch, "size": size, "shadows": shadows, "barriers": barriers,
-          "compile_s": compile_s,
+          "cull": cull, "cull_tile": cull_tile, "cull_k": cull_k, "compile_s": compile_s,
           "fps": batch / dt, "ms_per_batch": 1e3 * dt}
 
 
@@ -67,24 +69,32 @@ def main():
   p.add_argument("--shadows", choices=["on", "off", "both"], default="both")
   p.add_argument("--barriers", choices=["on", "off", "both"], default="on",
                  help="make_renderer(fusion_barriers=...)")
+  p.add_argument("--cull", choices=["on", "off", "both"], default="both",
+                 help="make_renderer(cull=...): screen-space culling of primitives per tile")
+  p.add_argument("--cull-tile", type=int, nargs="+", default=[8], help="tile side(s) in pixels")
+  p.add_argument("--cull-k", type=int, nargs="+", default=[2],
+                 help="candidates per tile, type and chunk")
   p.add_argument("--out", default=None)
   args = p.parse_args()
   m = reference.load_model(args.task)
   camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
   opts = {"on": [True], "off": [False], "both": [True, False]}
   shadow_opts, barrier_opts = opts[args.shadows], opts[args.barriers]
+  # culling off has no tile / k; on: every tile x k combination
+  cull_opts = [(False, 8, 2)] * (args.cull != "on") + [
+      (True, t, k) for t, k in itertools.product(args.cull_tile, args.cull_k)] * (args.cull != "off")
   rows = []
   print(f"device: {jax.devices()[0].device_kind}")
-  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'compile s':>11}{'frames/s':>12}"
-        f"{'ms/batch':>10}")
-  for barriers in barrier_opts:
-    for shadows in shadow_opts:
-      for b in args.batch:
-        r = dict(task=args.task, device=jax.devices()[0].device_kind,
-                 **bench(m, camera, b, args.size, shadows, barriers, args.iters))
-        rows.append(r)
-        print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{r['compile_s']:>11.1f}"
-              f"{r['fps']:>12.1f}{r['ms_per_batch']:>10.2f}")
+  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'compile s':>11}"
+        f"{'frames/s':>12}{'ms/batch':>10}")
+  for barriers, shadows, (cull, tile, k), b in itertools.product(barrier_opts, shadow_opts,
+                                                                 cull_opts, args.batch):
+    r = dict(task=args.task, device=jax.devices()[0].device_kind,
+             **bench(m, camera, b, args.size, shadows, barriers, args.iters, cull, tile, k))
+    rows.append(r)
+    cull_s = f"{tile}px/k{k}" if cull else "off"
+    print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{cull_s:>10}"
+          f"{r['compile_s']:>11.1f}{r['fps']:>12.1f}{r['ms_per_batch']:>10.2f}", flush=True)
   if args.out:
     with open(args.out, "w") as f:
       json.dump(rows, f, indent=1)

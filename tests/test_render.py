@@ -13,8 +13,10 @@ from mujoco import mjx
 
 from mjx_infopower import envs
 from mjx_infopower import render
+from mjx_infopower.render import cull
 from mjx_infopower.render import intersect
 from mjx_infopower.render import reference
+from mjx_infopower.render import renderer as renderer_lib
 from mjx_infopower.render import shading
 from mjx_infopower.render import tendon
 
@@ -240,3 +242,110 @@ def test_silhouette_iou_against_mujoco(task):
       ref_seg[..., 0], renderer.floor_geom_ids)
   floor_ours = np.isin(seg, renderer.floor_geom_ids)
   assert reference.iou(floor_ref, floor_ours).mean() >= 0.9, task
+
+
+# ---------------------------------------------------------------- screen-space culling
+
+CULL_TASKS = ["walker-walk", "cheetah-run", "cartpole-swingup", "finger-spin", "ball_in_cup-catch",
+              "quadruped-walk"]
+
+
+@pytest.mark.parametrize("task", CULL_TASKS)
+def test_culled_render_equals_unculled(task):
+  """cull=True draws what the reference (cull=False) draws, shadows included, on random states;
+  cull_k=1 makes most frames need several chunks (the while loop) as well."""
+  m, camera = _env_model(task)
+  states = reference.random_states(m, 3, seed=7, rollout_steps=5)
+  template, stacked = _stacked_data(m, states)
+  frames = {}
+  for cull in (False, True):
+    renderer = render.make_renderer(m, camera=camera, height=32, width=32, cull=cull, cull_k=1)
+    fn = jax.jit(jax.vmap(lambda f, r=renderer: r.render(template.replace(**f))))
+    frames[cull] = jax.tree.map(np.asarray, fn(stacked))
+  np.testing.assert_array_equal(frames[True]["segmentation"], frames[False]["segmentation"])
+  diff = np.abs(frames[True]["rgb"].astype(int) - frames[False]["rgb"].astype(int))
+  assert diff.max() <= 1, (task, diff.max(), (diff > 1).sum())
+
+
+def _scene_prims(m, camera, data, renderer):
+  """pos, mat, size [n_rigid, ...] of the renderer's geoms and sites in mjx.Data `data`."""
+  sc = renderer.scene
+  rigid = slice(0, sc.n_rigid)
+  ids = np.where(sc.source[rigid] == 0, sc.src_id[rigid], sc.ngeom + sc.src_id[rigid])
+  pos = np.concatenate([data.geom_xpos, data.site_xpos])[ids]
+  mat = np.concatenate([data.geom_xmat, data.site_xmat]).reshape(-1, 3, 3)[ids]
+  return sc, pos, mat, np.asarray(sc.size[rigid])
+
+
+@pytest.mark.parametrize("task", ["walker-walk", "quadruped-walk"])
+def test_view_cull_mask_keeps_every_hit(task):
+  """Every (pixel, primitive) pair with a hit in front of the camera has the primitive in its
+  tile's candidates, on random states: the mask is conservative, not only the final image."""
+  m, camera = _env_model(task)
+  size = 32
+  renderer = render.make_renderer(m, camera=camera, height=size, width=size)
+  rays = render.camera_rays(float(m.cam_fovy[camera]), size, size)
+  planes = cull.tile_planes(float(m.cam_fovy[camera]), size, size, 4, 8)
+  d = mujoco.MjData(m)
+  kept = []
+  for qpos, qvel in reference.random_states(m, 4, seed=11, rollout_steps=5):
+    d.qpos[:], d.qvel[:] = qpos, qvel
+    mujoco.mj_forward(m, d)
+    sc, pos, mat, sz = _scene_prims(m, camera, d, renderer)
+    cam_pos, cam_mat = d.cam_xpos[camera], d.cam_xmat[camera].reshape(3, 3)
+    dirs = rays @ cam_mat.T
+    for typ, a, b in sc.slices:
+      if typ == intersect.PLANE:
+        continue
+      t = np.asarray(renderer_lib._hits(typ, pos[a:b], mat[a:b], sz[a:b], cam_pos, dirs))
+      hit_tiles = cull.to_tiles(jnp.asarray(np.isfinite(t)), size, size, 4, 8).any(axis=1)
+      mask = cull.view_mask(jnp.asarray(planes), cam_pos, cam_mat, pos[a:b],
+                            cull.bounding_radius(typ, jnp.asarray(sz[a:b])))
+      assert not np.any(np.asarray(hit_tiles) & ~np.asarray(mask)), (task, typ)
+      kept.append(np.asarray(mask).ravel())
+  assert np.concatenate(kept).mean() < 0.5, "culling should drop most tile x primitive pairs"
+
+
+@pytest.mark.parametrize("directional", [False, True])
+def test_shadow_cull_mask_keeps_every_occluder(directional):
+  """cull.shadow_mask keeps every primitive that a relevant shadow ray meets before its max_t,
+  for random tiles of rays (spread origins, a point light or a directional one) and random
+  spheres, capsules, boxes, cylinders and ellipsoids."""
+  rng = np.random.default_rng(5)
+  n_tiles, per_tile, n = 16, 16, 24
+  origins = rng.normal(size=(n_tiles, 1, 3)) + 0.3 * rng.normal(size=(n_tiles, per_tile, 3))
+  light = np.array([0.3, -0.2, 4.0])
+  if directional:
+    dirs = np.broadcast_to(light / np.linalg.norm(light), origins.shape)
+    max_t = np.full(origins.shape[:2], np.inf)
+  else:
+    to_l = light - origins
+    max_t = np.linalg.norm(to_l, axis=-1)
+    dirs = to_l / max_t[..., None]
+  relevant = rng.random(origins.shape[:2]) < 0.7
+  centres = rng.normal(size=(n, 3)) * 1.5 + np.array([0, 0, 1.5])
+  sizes = rng.uniform(0.05, 0.4, size=(n, 3))
+  quats = rng.normal(size=(n, 4))
+  mats = np.stack([_quat_mat(q) for q in quats])
+  args = [jnp.asarray(x, jnp.float32) for x in (origins, dirs, max_t)]
+  o_flat, d_flat, t_flat = (x.reshape((n_tiles * per_tile,) + x.shape[2:]) for x in args)
+  kept = 0
+  for typ in (intersect.SPHERE, intersect.CAPSULE, intersect.BOX, intersect.CYLINDER,
+              intersect.ELLIPSOID):
+    mask = np.asarray(cull.shadow_mask(*args, jnp.asarray(relevant), jnp.asarray(centres, jnp.float32),
+                                       cull.bounding_radius(typ, jnp.asarray(sizes, jnp.float32))))
+    t = np.asarray(renderer_lib._hits(typ, jnp.asarray(centres, jnp.float32),
+                                      jnp.asarray(mats, jnp.float32),
+                                      jnp.asarray(sizes, jnp.float32), o_flat, d_flat))
+    blocked = (t < np.asarray(t_flat)[:, None]).reshape(n_tiles, per_tile, n) & relevant[..., None]
+    assert blocked.any(), "the random scene should have some occluders"
+    assert not np.any(blocked.any(axis=1) & ~mask), intersect.NAMES[typ]
+    kept += mask.mean()
+  assert kept / 5 < 0.8, "culling should drop some tile x primitive pairs"
+
+
+def _quat_mat(q):
+  q = q / np.linalg.norm(q)
+  out = np.zeros(9)
+  mujoco.mju_quat2Mat(out, q)
+  return out.reshape(3, 3)

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from mjx_infopower.render import cull as cull_lib
 from mjx_infopower.render import intersect
 from mjx_infopower.render import scene as scene_lib
 from mjx_infopower.render import shading
@@ -64,9 +65,9 @@ def _min_argmin(t):
                         (1,))
 
 
-def _local_rays(mat, pos, origins, dirs, a, b):
-  """Ray origins and directions in the frames of primitives a:b: [1 or P, n, 3], [P, n, 3]."""
-  m, p = mat[a:b], pos[a:b]
+def _local_rays(m, p, origins, dirs):
+  """Ray origins and directions in the frames of primitives m [n,3,3], p [n,3]: [1 or P, n, 3],
+  [P, n, 3]."""
   if origins.ndim == 1:
     o_loc = jnp.einsum("nji,nj->ni", m, origins[None] - p)[None]
   else:
@@ -75,6 +76,13 @@ def _local_rays(mat, pos, origins, dirs, a, b):
   # R^T d written as broadcast multiply-adds, not a dot: XLA fuses it into the intersector
   d_loc = jnp.stack([sum(dirs[:, None, j] * m[None, :, j, i] for j in range(3)) for i in range(3)], -1)
   return o_loc, d_loc
+
+
+def _hits(typ, pos, mat, size, origins, dirs):
+  """t [P, n]: rays (origins [3] or [P,3], dirs [P,3]) against n primitives of one type."""
+  o_loc, d_loc = _local_rays(mat, pos, origins, dirs)
+  t = intersect.HIT[typ](o_loc, d_loc, size)
+  return jnp.broadcast_to(t, (dirs.shape[0], pos.shape[0]))
 
 
 def _barrier(x, on):
@@ -96,9 +104,7 @@ def trace(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=No
   best_t = jnp.full((n_rays,), jnp.inf, dirs.dtype)
   best_i = jnp.zeros((n_rays,), jnp.int32)
   for typ, a, b in sc.slices:
-    o_loc, d_loc = _local_rays(mat, pos, origins, dirs, a, b)
-    t = intersect.HIT[typ](o_loc, d_loc, size[a:b])
-    t = jnp.broadcast_to(t, (n_rays, b - a))
+    t = _hits(typ, pos[a:b], mat[a:b], size[a:b], origins, dirs)
     if t_lo is not None:
       t = jnp.where((t >= t_lo[:, None]) & (t <= t_hi[:, None]), t, jnp.inf)
     t_min, i_min = _min_argmin(t)
@@ -120,10 +126,108 @@ def occluded(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t, barriers
   for typ, a, b in sc.slices:
     if typ == intersect.PLANE:
       continue
-    o_loc, d_loc = _local_rays(mat, pos, origins, dirs, a, b)
-    t = intersect.HIT[typ](o_loc, d_loc, size[a:b])
+    t = _hits(typ, pos[a:b], mat[a:b], size[a:b], origins, dirs)
     out = out | jnp.any(t < max_t[:, None], axis=1)
   return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity
+class Tiles:
+  """Static tiling for culling: th x tw pixel tiles of an height x width image, their view
+  pyramids (camera frame, `cull.tile_planes`) and k, the candidates per tile and type per chunk."""
+  height: int
+  width: int
+  th: int
+  tw: int
+  planes: np.ndarray   # f32 [T, 4, 3]
+  k: int
+
+  def split(self, x):
+    return cull_lib.to_tiles(x, self.height, self.width, self.th, self.tw)
+
+  def merge(self, x):
+    return cull_lib.from_tiles(x, self.height, self.width, self.th, self.tw)
+
+  def culls(self, typ, n):
+    """Whether n primitives of type typ are culled: planes (often infinite) never; a type with
+    <= 2k primitives neither (measured on CPU: the mask and chunks cost more than they save)."""
+    return typ != intersect.PLANE and n > 2 * self.k
+
+
+def _culled(typ, tiles, mask, pos, mat, size, origins, dirs, init, reduce):
+  """Folds reduce(carry, t [T,S,k], candidate indices [T,k]) over chunks of k candidates per
+  tile of the primitives pos/mat/size [n,...] of one type that mask [T,n] lets through, in
+  ascending index order; rays origins ([3] or [T,S,3]) and dirs [T,S,3] tiled. Chunk 0 always
+  runs; further chunks (some tile has more than k candidates) in a while loop."""
+  k = tiles.k
+  count = jnp.sum(mask.astype(jnp.int32), axis=1)                              # [T]
+  shared = origins.ndim == 1
+  hits = jax.vmap(lambda p, m, s, o, d: _hits(typ, p, m, s, o, d),
+                  in_axes=(0, 0, 0, None if shared else 0, 0))
+
+  def chunk(c, carry):
+    idx, valid = cull_lib.compact(mask, c, k)                                      # [T, k]
+    t = hits(pos[idx], mat[idx], size[idx], origins, dirs)            # [T, S, k]
+    return reduce(carry, jnp.where(valid[:, None, :], t, jnp.inf), idx)
+
+  carry = chunk(0, init)
+  _, carry = jax.lax.while_loop(lambda ca: jnp.any(count > ca[0] * k),
+                                lambda ca: (ca[0] + 1, chunk(ca[0], ca[1])), (1, carry))
+  return carry
+
+
+def trace_culled(sc: scene_lib.Scene, tiles: Tiles, pos, mat, size, cam_pos, cam_mat, dirs, t_lo,
+                 t_hi, barriers=True):
+  """`trace` from the camera (cam_pos [3], cam_mat [3,3]) with screen-space culling: each tile's
+  rays meet only the primitives whose bounding spheres meet its view pyramid. Same result as
+  `trace` (same hits, same first-index tie-break). Types that `Tiles.culls` leaves out are
+  traced against all of the tile's rays."""
+  origins, dirs = _barrier((cam_pos, dirs), barriers)
+  dirs_t, lo_t, hi_t = tiles.split(dirs), tiles.split(t_lo), tiles.split(t_hi)    # [T, S, ...]
+  n_tiles, per_tile = lo_t.shape
+  best = (jnp.full(lo_t.shape, jnp.inf, dirs.dtype), jnp.zeros(lo_t.shape, jnp.int32))
+
+  def keep_nearest(best, t, idx):
+    """Merges t [T,S,n] (candidates idx [T,n]) into best with `trace`'s tie-break."""
+    t = jnp.where((t >= lo_t[..., None]) & (t <= hi_t[..., None]), t, jnp.inf)
+    t_min, slot = _min_argmin(t.reshape(n_tiles * per_tile, -1))
+    t_min, slot = t_min.reshape(lo_t.shape), slot.reshape(lo_t.shape)
+    i_min = jnp.take_along_axis(idx, slot, axis=1)
+    closer = t_min < best[0]
+    return jnp.where(closer, t_min, best[0]), jnp.where(closer, i_min, best[1])
+
+  for typ, a, b in sc.slices:
+    if not tiles.culls(typ, b - a):
+      t = _hits(typ, pos[a:b], mat[a:b], size[a:b], origins, dirs).reshape(-1, b - a)
+      idx = jnp.broadcast_to(jnp.arange(a, b, dtype=jnp.int32), (n_tiles, b - a))
+      best = keep_nearest(best, tiles.split(t), idx)
+      continue
+    mask = cull_lib.view_mask(jnp.asarray(tiles.planes), cam_pos, cam_mat, pos[a:b],
+                          cull_lib.bounding_radius(typ, size[a:b]))
+    best = _culled(typ, tiles, mask, pos[a:b], mat[a:b], size[a:b], origins, dirs_t, best,
+                   lambda best, t, idx, a=a: keep_nearest(best, t, idx + a))
+  return tiles.merge(best[0]), tiles.merge(best[1])
+
+
+def occluded_culled(sc: scene_lib.Scene, tiles: Tiles, pos, mat, size, origins, dirs, max_t,
+                    relevant, barriers=True):
+  """`occluded` with per-tile culling of the shadow rays (`cull.shadow_mask`). Equal to
+  `occluded` on the `relevant` [P] pixels; elsewhere it may miss occluders (callers ignore
+  those pixels: sky, or surfaces facing away from the light)."""
+  origins, dirs, max_t = _barrier((origins, dirs, max_t), barriers)
+  o_t, d_t, m_t, rel_t = (tiles.split(x) for x in (origins, dirs, max_t, relevant))
+  out = jnp.zeros(m_t.shape, bool)
+  any_hit = lambda out, t, idx: out | jnp.any(t < m_t[..., None], axis=2)
+  for typ, a, b in sc.slices:
+    if typ == intersect.PLANE:
+      continue
+    if not tiles.culls(typ, b - a):
+      t = _hits(typ, pos[a:b], mat[a:b], size[a:b], origins, dirs)
+      out = out | tiles.split(jnp.any(t < max_t[:, None], axis=1))
+      continue
+    mask = cull_lib.shadow_mask(o_t, d_t, m_t, rel_t, pos[a:b], cull_lib.bounding_radius(typ, size[a:b]))
+    out = _culled(typ, tiles, mask, pos[a:b], mat[a:b], size[a:b], o_t, d_t, out, any_hit)
+  return tiles.merge(out)
 
 
 def _normals(sc, typ, p_loc, mat_sel, size):
@@ -152,14 +256,18 @@ def pose(mx, d):
 
 
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
-                  shadows: bool = True, fusion_barriers: bool = True) -> Renderer:
+                  shadows: bool = True, fusion_barriers: bool = True, cull: bool = True,
+                  cull_tile: int = 8, cull_k: int = 2) -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
   one more pixels x primitives pass per such light. fusion_barriers: materialise per-pixel
   intermediates (ray inputs, the hit's pose and looks, normals) so XLA does not recompute them
   inside every consumer; 2-3x faster on CPU, costs ~50 floats of memory traffic per pixel (measure
-  both on GPU with scripts/bench_render.py --barriers both). Both static (fix the program).
+  both on GPU with scripts/bench_render.py --barriers both). cull: test each cull_tile x
+  cull_tile tile of pixels only against the primitives whose bounding spheres can reach it, up
+  to cull_k per type at a time (`trace_culled`, `occluded_culled`; same output as cull=False,
+  the reference). All static (fix the program).
   """
   if not isinstance(mj_model, mujoco.MjModel):
     raise TypeError(f"render.make_renderer: need a mujoco.MjModel, got {type(mj_model).__name__}")
@@ -184,6 +292,10 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   P, N = height * width, sc.type.shape[0]
   has_tendons = sc.tendons.num_segments > 0
   table = scene_lib.attribute_table(sc)
+  th, tw = cull_lib.divisor_at_most(height, cull_tile), cull_lib.divisor_at_most(width, cull_tile)
+  tiles = Tiles(height=height, width=width, th=th, tw=tw, k=int(cull_k),
+                planes=cull_lib.tile_planes(float(mj_model.cam_fovy[camera]), height, width, th, tw))
+  cull = cull and any(tiles.culls(typ, b - a) for typ, a, b in sc.slices)  # else: no gain
 
   def render(data):
     pos = jnp.concatenate([data.geom_xpos, data.site_xpos], axis=0)[gather]     # [n_rigid, 3]
@@ -199,7 +311,11 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     cam_pos = data.cam_xpos[camera]
     cam_mat = data.cam_xmat[camera].reshape(3, 3)
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
-    t_hit, obj = trace(sc, pos, mat, size, cam_pos, dirs, t_lo, t_hi, fusion_barriers)
+    if cull:
+      t_hit, obj = trace_culled(sc, tiles, pos, mat, size, cam_pos, cam_mat, dirs, t_lo, t_hi,
+                                fusion_barriers)
+    else:
+      t_hit, obj = trace(sc, pos, mat, size, cam_pos, dirs, t_lo, t_hi, fusion_barriers)
     assert t_hit.shape == (P,) and obj.shape == (P,), (t_hit.shape, obj.shape, P)
     hit = jnp.isfinite(t_hit)
     t_hit = jnp.where(hit, t_hit, 0.0)
@@ -228,7 +344,12 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
       base = jnp.where(textured[:, None], base * texel, base)
 
     def shadow(origins, to_light, max_t):
-      return occluded(sc, pos, mat, size, origins, to_light, max_t, fusion_barriers)
+      if not cull:
+        return occluded(sc, pos, mat, size, origins, to_light, max_t, fusion_barriers)
+      # shading ignores shadows of sky pixels and of surfaces facing away (n.l <= 0): margin
+      relevant = hit & (intersect.dot3(normal, to_light) > -1e-4)
+      return occluded_culled(sc, tiles, pos, mat, size, origins, to_light, max_t, relevant,
+                             fusion_barriers)
 
     color = shading.shade(lights, data, attr, base, normal, point, dirs,
                           shadow if shadows else None)
