@@ -72,7 +72,8 @@ class AgentConfig:
   c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
   lambda_init: float = 1.0
   dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)
-  lambda_max: float = 100.0
+  lambda_max: float = 10.0   # c0 is out of reach on these tasks, so lambda sits here: the
+                             # priority of C over I(O;Z) (README "Decisions"; 100 left I ~1%)
 
   # --- behaviour (sec:practical "Planning objective"; Dreamer eq. 6) ---
   horizon: int = 15
