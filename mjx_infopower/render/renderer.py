@@ -14,7 +14,7 @@ and height-field geoms have no intersector: a visible one raises a clear error.
 """
 
 import dataclasses
-from typing import Callable
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -256,8 +256,8 @@ def pose(mx, d):
 
 
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
-                  shadows: bool = True, fusion_barriers: bool = True, cull: bool = True,
-                  cull_tile: int = 8, cull_k: int = 2) -> Renderer:
+                  shadows: bool = True, fusion_barriers: bool = True,
+                  cull: Optional[bool] = None, cull_tile: int = 8, cull_k: int = 2) -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
@@ -267,8 +267,12 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   both on GPU with scripts/bench_render.py --barriers both). cull: test each cull_tile x
   cull_tile tile of pixels only against the primitives whose bounding spheres can reach it, up
   to cull_k per type at a time (`trace_culled`, `occluded_culled`; same output as cull=False,
-  the reference). All static (fix the program).
+  the reference). cull=None picks by measurement: on for XLA:CPU (1.3-1.8x faster, walker), off
+  elsewhere (an H100 ran it 2.6-3.6x slower: the per-tile gathers and overflow loop cost more
+  than the skipped intersections there; docs/PERF_NOTES.md). All static (fix the program).
   """
+  if cull is None:
+    cull = jax.default_backend() == "cpu"
   if not isinstance(mj_model, mujoco.MjModel):
     raise TypeError(f"render.make_renderer: need a mujoco.MjModel, got {type(mj_model).__name__}")
   if not 0 <= camera < mj_model.ncam:
