@@ -251,3 +251,28 @@ def test_variants_match_the_paper_defaults():
   assert agents.VARIANTS["inverse-only"].obs_bound == "none"
   assert not agents.VARIANTS["infopower-nwj-nopolicy"].empowerment_policy
   assert agents.VARIANTS["infopower-nwj-nopolicy"].empowerment_repr
+
+
+def test_inverse_head_fixed_unit_std_and_learned_std():
+  """Default inverse model: unit std, mean only (A outputs), so log q(a | z', z) <= -A/2 log(2 pi)
+  per step whatever the inputs; inverse_std=0 learns the std (2A outputs), floored at
+  inverse_min_std."""
+  from mjx_infopower.agents import empowerment, networks
+  x = jax.random.normal(jax.random.PRNGKey(0), (64, 10))
+  action = jax.random.uniform(jax.random.PRNGKey(1), (64, A), minval=-1, maxval=1)
+  fixed = networks.GaussianHead(A, units=8, layers=1, tanh_mean=True, fixed_std=1.0)
+  params = fixed.init(jax.random.PRNGKey(2), x)
+  mean, std = fixed.apply(params, x)
+  assert mean.shape == std.shape == (64, A) and bool(jnp.all(std == 1.0))
+  kernels = [p for p in jax.tree.leaves(params) if p.ndim == 2]
+  assert kernels[-1].shape[-1] == A                      # no std outputs
+  log_q = empowerment.inverse_log_prob(fixed, params, x[:, :5], x[:, 5:], action)
+  assert float(jnp.max(log_q)) <= -0.5 * A * np.log(2 * np.pi) + 1e-6
+  learned = networks.GaussianHead(A, units=8, layers=1, min_std=0.05, tanh_mean=True)
+  lp = learned.init(jax.random.PRNGKey(2), x)
+  assert [p for p in jax.tree.leaves(lp) if p.ndim == 2][-1].shape[-1] == 2 * A
+  _, std = learned.apply(lp, x)
+  assert bool(jnp.all(std >= 0.05))
+  assert agents.VARIANTS["infopower-nwj"].inverse_std == 1.0
+  with pytest.raises(ValueError, match="inverse_std"):
+    agents.AgentConfig(inverse_std=-1.0)

@@ -60,7 +60,10 @@ class AgentConfig:
   layers: int = 3
   critic_dim: int = 200     # bilinear critic: z_hat^T W z with W critic_dim x critic_dim
   min_std: float = 0.1      # RSSM stochastic std floor (Dreamer)
-  inverse_min_std: float = 0.05  # std floor of the inverse-dynamics Gaussian q(a_{t-1}|z_t,z_{t-1})
+  inverse_std: float = 1.0  # std of the inverse-dynamics Gaussian q(a_{t-1}|z_t,z_{t-1}): fixed at 1
+                            # like Dreamer's reward head; 0 = learned, floored at inverse_min_std
+                            # (README "Decisions": learned, its bonus swamped the task reward)
+  inverse_min_std: float = 0.05
   actor_init_std: float = 5.0    # Dreamer's tanh-Gaussian actor (mean 5 tanh(m/5), softplus std)
   actor_min_std: float = 1e-4
 
@@ -107,6 +110,8 @@ class AgentConfig:
       raise ValueError("obs_bound='none' without empowerment_repr leaves no representation loss")
     if self.empowerment_policy and not self.empowerment_repr:
       raise ValueError("empowerment_policy needs the inverse model, i.e. empowerment_repr=True")
+    if self.inverse_std < 0:
+      raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
     for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",
                  "scan_unroll"):
       if getattr(self, name) < 1:

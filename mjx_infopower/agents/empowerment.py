@@ -2,8 +2,9 @@
 
     I(a_{t-1}; z_t | z_{t-1}) >= E[log q_psi(a_{t-1} | z_t, z_{t-1})] + E[H(pi(a_{t-1} | z_{t-1}))]
 
-q_psi is the inverse-dynamics model (a diagonal Gaussian over the action, tanh mean, std floor
-`inverse_min_std`); the entropy of the tanh-Gaussian policy has no closed form, so it is
+q_psi is the inverse-dynamics model (a diagonal Gaussian over the action, tanh mean, unit std by
+default: `inverse_std`; learned with floor `inverse_min_std` when inverse_std = 0); the entropy
+of the tanh-Gaussian policy has no closed form, so it is
 estimated with one reparameterised sample, H ~ -log pi(a), a ~ pi. The same bound is used inside
 the representation constraint C_t (world_model.py) and as the intrinsic reward of imagined
 rollouts (behavior.py).

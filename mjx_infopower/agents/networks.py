@@ -122,21 +122,28 @@ class BilinearCritic(nn.Module):
 
 
 class GaussianHead(nn.Module):
-  """MLP -> (mean, std) of a diagonal Gaussian with std = softplus(x) + min_std; mean squashed by
-  tanh when `tanh_mean` (actions in [-1, 1])."""
+  """MLP -> (mean, std) of a diagonal Gaussian; mean squashed by tanh when `tanh_mean` (actions in
+  [-1, 1]). std = `fixed_std` when it is > 0 (the MLP then outputs only the mean, as Dreamer's
+  unit-variance heads do), else learned: softplus(x) + min_std."""
   size: int
   units: int = 300
   layers: int = 3
   min_std: float = 0.1
   tanh_mean: bool = False
+  fixed_std: float = 0.0
   dtype: Dtype = jnp.float32
 
   @nn.compact
   def __call__(self, x):
-    out = MLP(2 * self.size, self.units, self.layers, self.dtype)(x)
-    mean, std = jnp.split(out, 2, axis=-1)
+    if self.fixed_std > 0:
+      mean = MLP(self.size, self.units, self.layers, self.dtype)(x)
+      std = jnp.full(mean.shape, self.fixed_std, mean.dtype)
+    else:
+      out = MLP(2 * self.size, self.units, self.layers, self.dtype)(x)
+      mean, std = jnp.split(out, 2, axis=-1)
+      std = nn.softplus(std) + self.min_std
     mean = jnp.tanh(mean) if self.tanh_mean else mean
-    return mean, nn.softplus(std) + self.min_std
+    return mean, std
 
 
 class Actor(nn.Module):

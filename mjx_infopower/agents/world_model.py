@@ -57,6 +57,7 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
       rssm=rssm.RSSM(cfg.deter, cfg.stoch, cfg.rssm_hidden, cfg.min_std, dtype=dt),
       reward=networks.MLP(1, **mlp),
       inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
+                                     fixed_std=cfg.inverse_std,
                                      **mlp) if cfg.empowerment_repr else None),
       critic=(networks.BilinearCritic(cfg.critic_dim, dtype=dt)
               if cfg.obs_bound in ("nwj", "nce") else None),
