@@ -25,10 +25,13 @@ def test_patch_conv_matches_nn_conv(shape, kernel, stride, features):
   np.testing.assert_allclose(fast.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-5)
 
 
-def test_patch_conv_gradients_and_vmap_over_weights_match():
-  """Per-seed weights under vmap (the case the fast path exists for), values and gradients."""
+@pytest.mark.parametrize("fold_bias", [True, False])
+def test_patch_conv_gradients_and_vmap_over_weights_match(fold_bias):
+  """Per-seed weights under vmap (the case the fast path exists for), values and gradients, with
+  the bias folded into the matmul (default) or added after it."""
   x = jax.random.normal(jax.random.PRNGKey(0), (3, 2, 20, 20, 3))   # [seeds, N, H, W, C]
-  ref, fast = nn.Conv(6, (4, 4), strides=(2, 2), padding="VALID"), conv.PatchConv(6, (4, 4), (2, 2))
+  ref = nn.Conv(6, (4, 4), strides=(2, 2), padding="VALID")
+  fast = conv.PatchConv(6, (4, 4), (2, 2), fold_bias=fold_bias)
   params = jax.vmap(ref.init)(jax.random.split(jax.random.PRNGKey(1), 3), x)
   loss = lambda m: lambda p, xi: jnp.sum(jnp.tanh(m.apply(p, xi)) ** 2)
   g_ref = jax.vmap(jax.grad(loss(ref)))(params, x)
