@@ -126,7 +126,7 @@ def hlo_regions(hlo_text):
     if r:
       region[name] = r
       by_comp[comp][r] += 1
-    c = re.search(r"calls=%?([\w.\-]+)", line)
+    c = re.search(r"(?:calls|to_apply)=%?([\w.\-]+)", line)
     if c:
       calls[name] = c.group(1)
   for name, callee in calls.items():
@@ -158,7 +158,10 @@ def summarize_trace(trace_dir, regions, top=25):
     op = args["hlo_op"]
     if op.startswith(("while", "call", "conditional")):   # host-side wrappers of nested ops
       continue
-    by_region[regions.get(op, "other")] += e["dur"]
+    # XLA:GPU runs most kernels inside command buffers (CUDA graphs): the event's hlo_op is then
+    # the buffer and its name the fusion; cuBLAS / cuDNN kernels fall back to the buffer's region
+    region = regions.get(e["name"]) or regions.get(op, "other")
+    by_region[region] += e["dur"]
     by_kernel[f"{op} | {e['name']}"[:90]] += e["dur"]
     count += 1
     t_lo, t_hi = min(t_lo, e["ts"]), max(t_hi, e["ts"] + e["dur"])
