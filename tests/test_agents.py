@@ -147,7 +147,7 @@ def test_updates_lower_loss_on_fixed_batch():
       agent.nets, agent.config, p["model"], p["actor"], batch, lam, c0, jax.random.PRNGKey(9))[0])
   before = float(loss_fn(ts.params, 1.0, ts.c0))
   key = jax.random.PRNGKey(5)
-  for _ in range(25):
+  for _ in range(40):
     key, k = jax.random.split(key)
     ts, m = update(ts, batch, k)
   after = float(loss_fn(ts.params, 1.0, ts.c0))

@@ -80,6 +80,29 @@ def test_kl_free_nats():
   np.testing.assert_allclose(g, jnp.full((2, 2), 0.25))
 
 
+def test_kl_free_nats_prior_trained():
+  """Same value as Dreamer's free nats; below them the prior still gets the KL's gradient and the
+  posterior none; above them the gradients equal the plain KL's."""
+  from mjx_infopower.agents import dists
+  k = jax.random.split(jax.random.PRNGKey(0), 4)
+  pm, ps = jax.random.normal(k[0], (4, 5, 3)), jnp.exp(0.3 * jax.random.normal(k[1], (4, 5, 3)))
+  qm, qs = pm + 0.3 * jax.random.normal(k[2], (4, 5, 3)), ps * 1.1   # post ~ prior: KL small
+  kl = dists.gaussian_kl(qm, qs, pm, ps)
+  for free in (0.0, 100.0):
+    term, mean = bounds.kl_free_nats_prior_trained(qm, qs, pm, ps, free)
+    assert float(term) == pytest.approx(max(float(jnp.mean(kl)), free), rel=1e-6)
+    assert float(mean) == pytest.approx(float(jnp.mean(kl)), rel=1e-6)
+  f = lambda free: jax.grad(lambda a: bounds.kl_free_nats_prior_trained(*a, free)[0])((qm, qs, pm, ps))
+  g_below, g_above = f(100.0), f(0.0)
+  assert float(jnp.abs(g_below[0]).sum()) == 0.0 and float(jnp.abs(g_below[1]).sum()) == 0.0
+  assert float(jnp.abs(g_below[2]).sum()) > 0.0            # the prior keeps learning
+  g_plain = jax.grad(lambda a: jnp.mean(dists.gaussian_kl(*a)))((qm, qs, pm, ps))
+  for a, b in zip(g_above, g_plain):
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+  for a, b in zip(g_below[2:], g_plain[2:]):                # prior side: the full KL gradient
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
 def test_lambda_return_by_hand():
   # K = 2, reward [1, 2], value [10, 20] (V_1 = 20), bootstrap 30, discount 0.5, lambda 0.5.
   # R_1 = 2 + 0.5 * (0.5 * 30 + 0.5 * 30) = 17

@@ -22,6 +22,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mjx_infopower.agents import dists
+
 _LOG_2PI = float(jnp.log(2.0 * jnp.pi))
 
 
@@ -65,3 +67,20 @@ def kl_free_nats(kl, free_nats):
   """
   mean_kl = jnp.mean(jnp.asarray(kl, jnp.float32))
   return jnp.maximum(mean_kl, free_nats), mean_kl
+
+
+def kl_free_nats_prior_trained(post_mean, post_std, prior_mean, prior_std, free_nats):
+  """KL(post || prior) with free nats that free the posterior only. Returns (term, mean KL).
+
+  The term's value is Dreamer's max(mean KL, free_nats); its gradient splits the KL as
+  KL(sg(post) || prior) + KL(post || sg(prior)) (the sum of the two has the full KL's gradient):
+  the prior always gets the first part, the posterior the second only above free_nats. Above
+  free_nats this equals `kl_free_nats` exactly; below it Dreamer's form gives no gradient at
+  all, so a representation that carries under free_nats nats (contrastive objectives, early
+  training) leaves the prior - which imagination rolls out - at its initialisation.
+  """
+  sg = jax.lax.stop_gradient
+  kl_prior = jnp.mean(dists.gaussian_kl(sg(post_mean), sg(post_std), prior_mean, prior_std))
+  kl_post = jnp.mean(dists.gaussian_kl(post_mean, post_std, sg(prior_mean), sg(prior_std)))
+  term = jnp.maximum(kl_post, free_nats) + (kl_prior - sg(kl_prior))
+  return term, sg(kl_post)

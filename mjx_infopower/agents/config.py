@@ -72,6 +72,8 @@ class AgentConfig:
   empowerment_repr: bool = True   # inverse-dynamics log-lik + policy entropy inside C_t
   dual: bool = True         # Lagrangian with dual descent on lambda; False: lambda fixed at 1
   free_nats: float = 3.0    # Dreamer: KL clipped below at 3 nats (mean over B x T)
+  free_nats_prior: bool = True  # the prior keeps learning below free_nats (only the posterior is
+                                # freed; bounds.kl_free_nats_prior_trained); False: Dreamer's form
   c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
   lambda_init: float = 1.0
   dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)

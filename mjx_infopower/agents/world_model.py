@@ -9,7 +9,8 @@ paper's sum over t = 0..H-1, H the sequence length, 50 at the paper's settings) 
 over the B sequences of the batch. So the constraint reads "per sequence of T steps, the forward,
 reward and empowerment bounds add up to at least c0 nats". Every C_t term is a per-step quantity:
 the KL is Dreamer's free-nats form (max(mean KL, free_nats), applied per step, so T * that in the
-sum); the empowerment term is summed over the T - 1 transitions inside a sequence that do not
+sum; by default the free nats free only the posterior and the prior is always trained, see
+bounds.kl_free_nats_prior_trained); the empowerment term is summed over the T - 1 transitions inside a sequence that do not
 cross an episode start. The model is trained by gradient descent on -L / T: dividing by the
 constant T keeps Adam and the clip-at-100 on Dreamer's per-step scale and changes no optimum.
 lambda then takes a projected dual step lambda <- clip(lambda - dual_lr (C - c0), 0, lambda_max)
@@ -115,8 +116,12 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   metrics = {}
 
   # Forward term: -KL(post || prior) with free nats.
-  kl = dists.gaussian_kl(post["mean"], post["std"], prior["mean"], prior["std"])  # [B, T]
-  kl_clipped, kl_mean = bounds.kl_free_nats(kl, cfg.free_nats)
+  if cfg.free_nats_prior:
+    kl_clipped, kl_mean = bounds.kl_free_nats_prior_trained(
+        post["mean"], post["std"], prior["mean"], prior["std"], cfg.free_nats)
+  else:   # Dreamer's: below free_nats neither side gets a gradient
+    kl = dists.gaussian_kl(post["mean"], post["std"], prior["mean"], prior["std"])  # [B, T]
+    kl_clipped, kl_mean = bounds.kl_free_nats(kl, cfg.free_nats)
   # Reward term: log q(r | z), unit-variance Gaussian.
   with jax.named_scope("reward_head"):
     reward_ll = dists.gaussian_log_prob(reward[..., None],
