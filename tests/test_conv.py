@@ -51,3 +51,76 @@ def test_encoder_impls_share_params_and_agree():
 def test_kernel_larger_than_input_is_an_error():
   with pytest.raises(ValueError, match="smaller than the kernel"):
     conv.extract_patches(jnp.zeros((1, 3, 3, 1)), (4, 4), (2, 2))
+
+
+# --- PatchConvTranspose against nn.ConvTranspose (lax.conv_transpose, "SAME") -----------------
+
+@pytest.mark.parametrize("form", ["col2im", "phases"])
+@pytest.mark.parametrize("shape,kernel,stride,features", [
+    ((2, 4, 4, 16), (4, 4), (2, 2), 8),       # decoder layers, quarter width: 4 -> 8 ...
+    ((2, 16, 16, 8), (4, 4), (2, 2), 3),      # ... and the last one, 16 -> 32 pixels, 3 channels
+    ((3, 5, 7, 3), (4, 4), (2, 2), 5),        # odd sizes
+    ((1, 6, 5, 2), (3, 5), (2, 3), 4),        # k % s != 0: phases with fewer taps (zero rows)
+    ((2, 4, 3, 3), (2, 1), (3, 2), 2),        # s > k - 1 (lax's other padding rule), empty phases
+    ((1, 5, 5, 2), (3, 3), (1, 1), 3),        # stride 1: a plain SAME conv
+])
+def test_patch_conv_transpose_matches_nn_conv_transpose(form, shape, kernel, stride, features):
+  kx, kp, kn = jax.random.split(jax.random.PRNGKey(sum(shape) + sum(kernel) + sum(stride)), 3)
+  x = jax.random.normal(kx, shape)
+  ref = nn.ConvTranspose(features, kernel, strides=stride, padding="SAME")
+  params = ref.init(kp, x)
+  params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(kn, p.shape), params)  # bias != 0
+  fast = conv.PatchConvTranspose(features, kernel, strides=stride, form=form)
+  assert jax.tree.map(jnp.shape, fast.init(kp, x)) == jax.tree.map(jnp.shape, params)
+  want = ref.apply(params, x)
+  assert want.shape == shape[:1] + (shape[1] * stride[0], shape[2] * stride[1], features)
+  np.testing.assert_allclose(fast.apply(params, x), want, rtol=1e-5, atol=1e-5)
+
+
+def test_patch_conv_transpose_real_decoder_layers():
+  """The full-width 64x64 decoder's layer shapes (channels 256 -> 128 -> 64 -> 32 -> 3) at batch 2."""
+  key = jax.random.PRNGKey(7)
+  for hw, cin, cout in [(4, 256, 128), (8, 128, 64), (16, 64, 32), (32, 32, 3)]:
+    kx, kp, kn, key = jax.random.split(key, 4)
+    x = jax.random.normal(kx, (2, hw, hw, cin))
+    ref = nn.ConvTranspose(cout, (4, 4), strides=(2, 2), padding="SAME")
+    params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(kn, p.shape), ref.init(kp, x))
+    np.testing.assert_allclose(conv.PatchConvTranspose(cout, (4, 4), (2, 2)).apply(params, x),
+                               ref.apply(params, x), rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("form", ["col2im", "phases"])
+def test_patch_conv_transpose_gradients_and_vmap_over_weights_match(form):
+  """Per-seed weights under vmap, values and gradients (params and input), with a leading batch
+  of two axes inside each seed."""
+  x = jax.random.normal(jax.random.PRNGKey(0), (3, 2, 2, 6, 5, 4))   # [seeds, N, T, H, W, C]
+  ref = nn.ConvTranspose(6, (4, 4), strides=(2, 2), padding="SAME")
+  fast = conv.PatchConvTranspose(6, (4, 4), (2, 2), form=form)
+  params = jax.vmap(ref.init)(jax.random.split(jax.random.PRNGKey(1), 3), x)
+  params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.PRNGKey(2), p.shape), params)
+  loss = lambda m: lambda p, xi: jnp.sum(jnp.tanh(m.apply(p, xi)) ** 2)
+  g_ref = jax.vmap(jax.grad(loss(ref), argnums=(0, 1)))(params, x)
+  g_fast = jax.vmap(jax.grad(loss(fast), argnums=(0, 1)))(params, x)
+  for a, b in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_fast)):
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+  # the point of the fast path: no convolution (a grouped one under vmap) in the vmapped gradient
+  hlo = jax.jit(jax.vmap(jax.grad(loss(fast)))).lower(params, x).as_text()
+  assert "convolution" not in hlo and "dot_general" in hlo
+
+
+def test_decoder_impls_share_params_and_agree():
+  feat = jax.random.normal(jax.random.PRNGKey(4), (2, 3, 10))
+  lax_dec = networks.Decoder((32, 32), (8, 16, 16), conv_impl="lax")
+  fast_dec = networks.Decoder((32, 32), (8, 16, 16), conv_impl="patches")
+  params = lax_dec.init(jax.random.PRNGKey(5), feat)
+  params = jax.tree.map(lambda p: p + 0.05 * jax.random.normal(jax.random.PRNGKey(6), p.shape), params)
+  assert jax.tree.map(jnp.shape, fast_dec.init(jax.random.PRNGKey(5), feat)) == jax.tree.map(
+      jnp.shape, params)
+  out = fast_dec.apply(params, feat)
+  assert out.shape == (2, 3, 32, 32, 3), out.shape
+  np.testing.assert_allclose(out, lax_dec.apply(params, feat), rtol=1e-5, atol=1e-5)
+
+
+def test_patch_conv_transpose_bad_form_is_an_error():
+  with pytest.raises(ValueError, match="form must be one of"):
+    conv.conv_transpose_patches(jnp.zeros((1, 2, 2, 1)), jnp.zeros((4, 4, 1, 1)), None, (2, 2), "x")

@@ -10,15 +10,21 @@ with the kernel, a vmapped conv becomes a batched matmul, which XLA runs at full
 semantics for NHWC inputs with VALID padding, so the two are interchangeable and
 tests/test_conv.py checks they agree on fresh random inputs. Cost: the patches tensor is
 kh*kw/stride^2 (4x for the encoder's kernel 4, stride 2) the size of the layer's input.
+
+`PatchConvTranspose` does the same for the decoder's `nn.ConvTranspose` (SAME padding, which
+lowers to a conv with lhs_dilation, also grouped under vmap): a sub-pixel decomposition into the
+stride^2 output phases, one matmul with the kernel and weight-free shifts and sums.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def extract_patches(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int],
@@ -64,10 +70,8 @@ def conv2d_patches_bias(x: jax.Array, kernel: jax.Array, bias: jax.Array,
   return jnp.einsum("...k,ko->...o", patches, weights)
 
 
-class PatchConv(nn.Module):
-  """Drop-in for `nn.Conv(features, kernel_size, strides, padding="VALID")` on NHWC inputs.
-
-  fold_bias: add the bias inside the matmul (conv2d_patches_bias) rather than after it."""
+class _PatchConvBase(nn.Module):
+  """The fields and parameters of flax's nn.Conv / nn.ConvTranspose that the patch convs keep."""
   features: int
   kernel_size: tuple[int, int]
   strides: tuple[int, int] = (1, 1)
@@ -75,16 +79,217 @@ class PatchConv(nn.Module):
   param_dtype: Any = jnp.float32
   kernel_init: Any = nn.initializers.lecun_normal()
   bias_init: Any = nn.initializers.zeros_init()
-  fold_bias: bool = True
 
-  @nn.compact
-  def __call__(self, x):
+  def _params(self, x):
+    """(x, kernel [kh, kw, C, O], bias [O]) cast to the compute dtype."""
     kh, kw = self.kernel_size
     kernel = self.param("kernel", self.kernel_init, (kh, kw, x.shape[-1], self.features), self.param_dtype)
     bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
     dtype = self.dtype or jnp.result_type(x, kernel)
+    return x.astype(dtype), kernel.astype(dtype), bias.astype(dtype)
+
+
+class PatchConv(_PatchConvBase):
+  """Drop-in for `nn.Conv(features, kernel_size, strides, padding="VALID")` on NHWC inputs.
+
+  fold_bias: add the bias inside the matmul (conv2d_patches_bias) rather than after it."""
+  fold_bias: bool = True
+
+  @nn.compact
+  def __call__(self, x):
+    x, kernel, bias = self._params(x)
     if self.fold_bias:
-      return conv2d_patches_bias(x.astype(dtype), kernel.astype(dtype), bias.astype(dtype),
-                                 tuple(self.strides))
-    y = conv2d_patches(x.astype(dtype), kernel.astype(dtype), tuple(self.strides))
-    return y + bias.astype(dtype)
+      return conv2d_patches_bias(x, kernel, bias, tuple(self.strides))
+    return conv2d_patches(x, kernel, tuple(self.strides)) + bias
+
+
+# --- transposed convolution: sub-pixel (phase) decomposition + matmul ---------------------------
+#
+# flax's nn.ConvTranspose(padding="SAME", transpose_kernel=False) is lax.conv_transpose, i.e.
+# conv_general_dilated(x, K, window_strides=1, lhs_dilation=s, padding=(pa, pb)) with pa from
+# lax's `_conv_transpose_padding(k, s, "SAME")` and no kernel flip. Per spatial dimension, with xd
+# the input dilated by s (xd[s * i] = x[i], zeros between):
+#   y[o] = sum_{t < k} K[t] xd[o + t - pa],     o < n * s  (SAME: output length n * s).
+# Write o = s * q + r (phase r < s): only taps with (r + t - pa) % s == 0 hit a non-zero of xd, at
+# x[q + d] with d = (r + t - pa) // s. So phase r is a stride-1 conv of the undilated x with the
+# sub-kernel {t : t = pa - r (mod s)} (k=4, s=2: 2 taps per dimension, 2x2 per phase), which
+# needs no dilated input and no multiplications by its zeros. Two ways to run it: "phases", per
+# phase patches of x times its sub-kernel; "col2im", the products z[i, t] = x[i] K[t] first (one
+# matmul with x as it is), then y[s q + r] = sum over the phase's taps of z[q + d_t, t].
+
+
+def _same_pad_before(k: int, s: int) -> int:
+  """lax.conv_transpose's leading padding of the dilated input for "SAME" (jax's
+  `_conv_transpose_padding`; the trailing padding, k + s - 2 - pa, is implied by the n*s output)."""
+  if s > k - 1:
+    return k - 1
+  return -(-(k + s - 2) // 2)
+
+
+def _phase_taps(k: int, s: int) -> tuple[np.ndarray, list[int], int]:
+  """One spatial dimension. Returns (taps, starts, d_lo): output q * s + r reads x[q + starts[r]
+  + j] for j < m = ceil(k / s) with kernel tap taps[r, j] (k where it reads none: a zero row);
+  d_lo = min(starts)."""
+  pa = _same_pad_before(k, s)
+  m = -(-k // s)
+  pairs = [[((r + t - pa) // s, t) for t in range(k) if (r + t - pa) % s == 0] for r in range(s)]
+  starts = [min(d for d, _ in p) if p else 0 for p in pairs]
+  d_lo = min(starts)
+  taps = np.full((s, m), k, np.int32)
+  for r, p in enumerate(pairs):
+    for d, t in p:
+      taps[r, d - starts[r]] = t
+  return taps, starts, d_lo
+
+
+def _tap_shifts(taps: np.ndarray, starts: list[int], k: int) -> tuple[tuple[int, int], ...]:
+  """Per kernel tap t < k (one spatial dimension): (its phase r, its offset d) from _phase_taps."""
+  out = {}
+  for r in range(taps.shape[0]):
+    for j, t in enumerate(taps[r]):
+      if t < k:   # k: the zero tap
+        out[int(t)] = (r, starts[r] + j)
+  assert sorted(out) == list(range(k)), out   # every tap in exactly one phase
+  return tuple(out[t] for t in range(k))
+
+
+def _shift(a: jax.Array, d: int, axis: int) -> jax.Array:
+  """b[i] = a[i + d] along `axis` (zeros where i + d is out of range); same shape."""
+  pads = [(0, 0, 0)] * a.ndim
+  pads[axis] = (-d, d, 0)
+  return jax.lax.pad(a, jnp.zeros((), a.dtype), pads)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1, 2, 3))
+def _col2im(z, shifts_h, shifts_w, stride):
+  """Overlap-add of per-tap products z [..., H, W, kh, kw, O] into the phases
+  y [..., H, sh, W, sw, O]: y[q, r] = sum of z[q + d, t] over the taps t = (r, d) of phase r.
+
+  Its VJP is written out (_im2col: one concatenation of shifted slices of the cotangent) because
+  autodiff's transpose, a sum of kh * kw padded tensors, ran 5-10x slower than the matmul on
+  XLA:CPU. No forward-mode (jvp) rule: custom_vjp."""
+  sh, sw = stride
+  lead, (h, w, kh, kw, o) = z.shape[:-5], z.shape[-5:]
+  nl = len(lead)
+  acc = [[None] * sw for _ in range(sh)]
+  for th, (rh, dh) in enumerate(shifts_h):
+    for tw, (rw, dw) in enumerate(shifts_w):
+      term = _shift(_shift(z[..., th, tw, :], dh, nl), dw, nl + 1)
+      acc[rh][rw] = term if acc[rh][rw] is None else acc[rh][rw] + term
+  zero = jnp.zeros(lead + (h, w, o), z.dtype)
+  rows = [jnp.stack([zero if a is None else a for a in row], axis=-2) for row in acc]
+  return jnp.stack(rows, axis=-4)
+
+
+def _im2col(g, shifts_h, shifts_w):
+  """Transpose of _col2im: g [..., H, sh, W, sw, O] -> [..., H, W, kh, kw, O]."""
+  nl = g.ndim - 5
+  cols = []
+  for rh, dh in shifts_h:
+    for rw, dw in shifts_w:
+      cols.append(_shift(_shift(g[..., :, rh, :, rw, :], -dh, nl), -dw, nl + 1))
+  out = jnp.stack(cols, axis=-2)   # [..., H, W, kh * kw, O]
+  return out.reshape(out.shape[:-2] + (len(shifts_h), len(shifts_w), out.shape[-1]))
+
+
+def _col2im_fwd(z, shifts_h, shifts_w, stride):
+  return _col2im(z, shifts_h, shifts_w, stride), None
+
+
+def _col2im_bwd(shifts_h, shifts_w, stride, _, g):
+  return (_im2col(g, shifts_h, shifts_w),)
+
+
+_col2im.defvjp(_col2im_fwd, _col2im_bwd)
+
+
+def conv_transpose_col2im(x: jax.Array, kernel: jax.Array, bias: jax.Array | None,
+                          stride: tuple[int, int]) -> jax.Array:
+  """lax.conv_transpose(x, kernel, stride, "SAME") (+ bias), see conv_transpose_patches: one
+  matmul z = x @ kernel[C, kh*kw*O] (exact FLOPs, x itself is the operand: no patches), then the
+  phases as sums of shifted slices of z (_col2im, weight-free, elementwise). z is kh*kw*O/C times
+  the input (8x for the decoder's C -> C/2 layers, 1.5x for the last, 32 -> 3)."""
+  kh, kw, c, o = kernel.shape
+  sh, sw = stride
+  lead, (h, w) = x.shape[:-3], x.shape[-3:-1]
+  (taps_h, start_h, _), (taps_w, start_w, _) = _phase_taps(kh, sh), _phase_taps(kw, sw)
+  pa_h, pa_w = _same_pad_before(kh, sh), _same_pad_before(kw, sw)
+  # bias folded in as a ones feature of x whose weights are the bias at each phase's tap with
+  # offset d = 0 (t = pa - r, which reads no padding), so its gradient comes out of the
+  # weight-gradient matmul; when k < s some phase lacks that tap and the bias is added after
+  fold = bias is not None and pa_h >= sh - 1 and pa_w >= sw - 1
+  wz = kernel.transpose(2, 0, 1, 3).reshape(c, kh * kw * o)     # [C, (kh, kw, O)]
+  if fold:
+    mask = np.zeros((kh, kw, 1), np.float32)
+    mask[pa_h - sh + 1:pa_h + 1, pa_w - sw + 1:pa_w + 1] = 1
+    wz = jnp.concatenate([wz, (mask.astype(kernel.dtype) * bias).reshape(1, kh * kw * o)], 0)
+    x = jnp.concatenate([x, jnp.ones(x.shape[:-1] + (1,), x.dtype)], axis=-1)
+  z = jnp.einsum("...c,ck->...k", x, wz).reshape(lead + (h, w, kh, kw, o))
+  y = _col2im(z, _tap_shifts(taps_h, start_h, kh), _tap_shifts(taps_w, start_w, kw), (sh, sw))
+  if bias is not None and not fold:
+    y = y + bias
+  return y.reshape(lead + (h * sh, w * sw, o))
+
+
+def conv_transpose_phases(x: jax.Array, kernel: jax.Array, bias: jax.Array | None,
+                          stride: tuple[int, int]) -> jax.Array:
+  """lax.conv_transpose(x, kernel, stride, "SAME") (+ bias), see conv_transpose_patches: each of
+  the P = sh*sw phases a VALID conv of the padded x with its m x m sub-kernel (m = ceil(k / s),
+  zero rows where a phase has fewer taps), all in one batched matmul [P, ..., m*m*C (+1)] x
+  [P, m*m*C (+1), O] (exact FLOPs; patches m*m*P = 16x the input for k=4, s=2), bias as a row of
+  the weights (patches carry a constant 1, as in conv2d_patches_bias), then depth-to-space."""
+  kh, kw, c, o = kernel.shape
+  sh, sw = stride
+  lead, (h, w) = x.shape[:-3], x.shape[-3:-1]
+  (taps_h, start_h, lo_h), (taps_w, start_w, lo_w) = _phase_taps(kh, sh), _phase_taps(kw, sw)
+  mh, mw = taps_h.shape[1], taps_w.shape[1]
+  hi_h, hi_w = max(start_h) + mh - 1, max(start_w) + mw - 1   # largest offset d any window reads
+  # x_pad[i] = x[i + lo] for the offsets lo..hi around each q (lax.pad: negative pads crop)
+  pads = [(0, 0, 0)] * len(lead) + [(-lo_h, hi_h, 0), (-lo_w, hi_w, 0), (0, 0, 0)]
+  x_pad = jax.lax.pad(x, jnp.zeros((), x.dtype), pads)
+  k0 = jnp.pad(kernel, ((0, 1), (0, 1), (0, 0), (0, 0)))   # tap index k reads zeros
+  cols, rows = [], []
+  for rh in range(sh):
+    for rw in range(sw):
+      a, b = start_h[rh] - lo_h, start_w[rw] - lo_w
+      xr = x_pad[..., a:a + h + mh - 1, b:b + w + mw - 1, :]
+      cols.append(extract_patches(xr, (mh, mw), (1, 1), ones=bias is not None))
+      wr = k0[taps_h[rh][:, None], taps_w[rw][None, :]].reshape(mh * mw * c, o)   # [m*m*C, O]
+      rows.append(wr if bias is None else jnp.concatenate([wr, bias[None]], axis=0))
+  y = jnp.einsum("p...k,pko->p...o", jnp.stack(cols), jnp.stack(rows))   # [P, ..., H, W, O]
+  y = y.reshape((sh, sw) + y.shape[1:])
+  nl = len(lead)   # [sh, sw, *lead, H, W, O] -> [*lead, H, sh, W, sw, O]
+  y = jnp.transpose(y, tuple(range(2, 2 + nl)) + (2 + nl, 0, 3 + nl, 1, 4 + nl))
+  return y.reshape(lead + (h * sh, w * sw, o))
+
+
+TRANSPOSE_FORMS = {"col2im": conv_transpose_col2im, "phases": conv_transpose_phases}
+
+
+def conv_transpose_patches(x: jax.Array, kernel: jax.Array, bias: jax.Array | None,
+                           stride: tuple[int, int], form: str = "col2im") -> jax.Array:
+  """lax.conv_transpose(x, kernel, stride, "SAME") (+ bias) for x [..., H, W, C] and kernel
+  [kh, kw, C, O] (HWIO, not flipped): [..., H*sh, W*sw, O], by the phase decomposition above.
+
+  form "col2im" (default: fastest on CPU, exact FLOPs, smallest intermediate) or "phases".
+  Only slicing, padding and reshapes act on x, so under vmap over per-seed weights the matmul is
+  a batched matmul, never a grouped conv."""
+  kh, kw, c, o = kernel.shape
+  assert x.shape[-1] == c, (x.shape, kernel.shape)
+  assert bias is None or bias.shape == (o,), (bias.shape, o)
+  if form not in TRANSPOSE_FORMS:
+    raise ValueError(f"form must be one of {tuple(TRANSPOSE_FORMS)}, got {form!r}")
+  return TRANSPOSE_FORMS[form](x, kernel, bias, tuple(stride))
+
+
+class PatchConvTranspose(_PatchConvBase):
+  """Drop-in for `nn.ConvTranspose(features, kernel_size, strides, padding="SAME")` on NHWC
+  inputs (flax's default transpose_kernel=False): same `kernel` [kh, kw, C, O] and `bias` [O].
+
+  form: conv_transpose_patches' "col2im" (default) or "phases"."""
+  form: str = "col2im"
+
+  @nn.compact
+  def __call__(self, x):
+    x, kernel, bias = self._params(x)
+    return conv_transpose_patches(x, kernel, bias, tuple(self.strides), self.form)
