@@ -81,6 +81,8 @@ class Decoder(nn.Module):
   channels: Sequence[int] = (32, 64, 128, 256)
   kernel: int = 4
   dtype: Dtype = jnp.float32
+  conv_impl: str = "patches"   # "patches": agents/conv.PatchConvTranspose (same params); "lax":
+                               # nn.ConvTranspose (a grouped conv under vmap over seeds' weights)
 
   @nn.compact
   def __call__(self, feat):
@@ -92,11 +94,19 @@ class Decoder(nn.Module):
     lead = feat.shape[:-1]
     x = nn.Dense(h0 * w0 * self.channels[-1], dtype=self.dtype)(feat.astype(self.dtype))
     x = x.reshape((-1, h0, w0, self.channels[-1]))
-    for c in list(self.channels[:-1])[::-1]:
-      x = nn.relu(nn.ConvTranspose(c, (self.kernel, self.kernel), strides=(2, 2), padding="SAME",
-                                   dtype=self.dtype)(x))
-    x = nn.ConvTranspose(3, (self.kernel, self.kernel), strides=(2, 2), padding="SAME",
-                         dtype=self.dtype)(x)
+    k = (self.kernel, self.kernel)
+    outs = list(self.channels[:-1])[::-1] + [3]
+    for i, c in enumerate(outs):
+      # names as flax auto-named the nn.ConvTranspose layers, so both impls share one param tree
+      if self.conv_impl == "patches":
+        layer = conv.PatchConvTranspose(c, k, strides=(2, 2), dtype=self.dtype,
+                                        name=f"ConvTranspose_{i}")
+      else:
+        layer = nn.ConvTranspose(c, k, strides=(2, 2), padding="SAME", dtype=self.dtype,
+                                 name=f"ConvTranspose_{i}")
+      x = layer(x)
+      if i < len(outs) - 1:
+        x = nn.relu(x)
     return x.astype(jnp.float32).reshape(lead + (h, w, 3))
 
 

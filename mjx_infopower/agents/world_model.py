@@ -63,7 +63,8 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
       critic=(networks.BilinearCritic(cfg.critic_dim, dtype=dt)
               if cfg.obs_bound in ("nwj", "nce") else None),
       decoder=(networks.Decoder(tuple(obs_shape[:2]), tuple(cfg.encoder_channels),
-                                cfg.encoder_kernel, dtype=dt) if cfg.obs_bound == "ba" else None),
+                                cfg.encoder_kernel, dtype=dt, conv_impl=cfg.conv_impl)
+               if cfg.obs_bound == "ba" else None),
       actor=networks.Actor(action_size, init_std=cfg.actor_init_std, min_std=cfg.actor_min_std,
                            **mlp),
       value=networks.MLP(1, **mlp),
