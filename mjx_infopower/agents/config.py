@@ -98,8 +98,9 @@ class AgentConfig:
   # --- compute ---
   compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
   scan_unroll: int = 1            # lax.scan unroll of the time / imagination loops (speed only)
-  conv_impl: str = "patches"      # encoder convs: "patches" (slices + matmul, fast under seed
-                                  # vmap; agents/conv.py) | "lax" (nn.Conv, the reference)
+  conv_impl: str = "patches"      # encoder convs and decoder transposed convs: "patches" (slices
+                                  # + matmul, fast under seed vmap; agents/conv.py) | "lax"
+                                  # (nn.Conv / nn.ConvTranspose, the reference)
 
   def __post_init__(self):
     if self.obs_bound not in OBS_BOUNDS:
