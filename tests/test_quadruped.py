@@ -111,3 +111,15 @@ def test_full_and_pruned_mjx_steps_match():
   assert np.ptp(q_full[:, :, 7:], axis=0).max() > 0.05, "the legs did not move"
   assert np.abs(q_full - q_pruned).max() <= 1e-5, np.abs(q_full - q_pruned).max()
   assert np.abs(v_full - v_pruned).max() <= 1e-3 * max(1.0, np.abs(v_full).max()), np.abs(v_full - v_pruned).max()
+
+
+def test_env_contacts_override_selects_the_model():
+  """envs.make(..., contacts=) reaches quadruped's model; a bad value names the problem."""
+  from mjx_infopower import envs
+  full = envs.make("quadruped-walk", contacts="full")
+  pruned = envs.make("quadruped-walk")
+  assert quadruped.n_geom_pairs(full.mj_model) == quadruped.n_geom_pairs(_model("full"))
+  assert quadruped.n_geom_pairs(pruned.mj_model) == quadruped.n_geom_pairs(_model("pruned"))
+  assert quadruped.n_geom_pairs(pruned.mj_model) < quadruped.n_geom_pairs(full.mj_model)
+  with pytest.raises(ValueError, match="contacts"):
+    envs.make("quadruped-walk", contacts="some")

@@ -47,7 +47,7 @@ def dm_rewards(task: str, qpos, qvel, ctrl, act, mocap_pos):
 
 def _sibling_rewards(task: str, data, actions):
   """`task`'s reward on states its model-sharing sibling visited (vmapped, jitted reward only)."""
-  reward = envs._physics(task).reward  # pylint: disable=protected-access
+  reward = envs._physics(task, "pruned").reward  # pylint: disable=protected-access
   return np.asarray(jax.jit(jax.vmap(lambda d, a: reward(d, a)[0]))(data, actions))
 
 

@@ -22,8 +22,8 @@ TASKS = tasks.TASKS
 
 
 @functools.lru_cache(maxsize=None)
-def _physics(name: str) -> tasks.TaskPhysics:
-  return tasks.build(tasks.get_spec(name))
+def _physics(name: str, contacts: str) -> tasks.TaskPhysics:
+  return tasks.build(tasks.get_spec(name), contacts=contacts)
 
 
 def default_config() -> EnvConfig:
@@ -43,4 +43,5 @@ def make(task: str, **overrides) -> PixelEnv:
   if isinstance(overrides.get("distractor_options"), dict):
     overrides["distractor_options"] = tuple(sorted(overrides["distractor_options"].items()))
   config = dataclasses.replace(default_config(), **overrides)
-  return pixel_env.PixelEnv(_physics(spec.name), config)
+  contacts = config.contacts if spec.playground is None else "pruned"  # one model elsewhere
+  return pixel_env.PixelEnv(_physics(spec.name, contacts), config)

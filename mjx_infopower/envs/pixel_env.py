@@ -55,6 +55,9 @@ class EnvConfig:
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
+  contacts: str = "pruned"         # quadruped: "pruned" (never-touching self pairs excluded,
+                                   # envs/quadruped.py) | "full" (dm_control's exact model);
+                                   # the other tasks have one model and ignore it
 
   def __post_init__(self):
     if not isinstance(self.image_size, int) or self.image_size < 8:
@@ -68,6 +71,8 @@ class EnvConfig:
       raise ValueError(f"distractor must be one of {DISTRACTORS}, got {self.distractor!r}")
     if self.level not in (1, 2, 3):
       raise ValueError(f"level must be 1, 2 or 3, got {self.level!r}")
+    if self.contacts not in ("pruned", "full"):
+      raise ValueError(f"contacts must be 'pruned' or 'full', got {self.contacts!r}")
 
 
 class PixelEnv:

@@ -134,8 +134,11 @@ def _reacher_model(xml_path, target_size: float, assets) -> mujoco.MjModel:
   return spec.compile()
 
 
-def build(spec: TaskSpec) -> TaskPhysics:
-  """Load the model (host side, slow: seconds) and assemble the task's pure functions."""
+def build(spec: TaskSpec, contacts: str = "pruned") -> TaskPhysics:
+  """Load the model (host side, slow: seconds) and assemble the task's pure functions.
+
+  contacts: quadruped's contact set, "pruned" or "full" (quadruped.make_mj_model); ignored by
+  the Playground tasks."""
   if spec.playground == "ReacherEasy":
     pg_reacher._make_model = _reacher_model  # pylint: disable=protected-access
   if spec.playground is not None:
@@ -145,7 +148,7 @@ def build(spec: TaskSpec) -> TaskPhysics:
     reward = _playground_reward(pg_env)
   else:
     speed = quadruped.WALK_SPEED if spec.name == "quadruped-walk" else quadruped.RUN_SPEED
-    mj_model = quadruped.make_mj_model(speed)
+    mj_model = quadruped.make_mj_model(speed, contacts)
     mjx_model = mjx.put_model(mj_model, impl="jax")
     reward = quadruped.reward_fn(mj_model, speed)
   if abs(mj_model.opt.timestep - spec.sim_dt) > 1e-12:
