@@ -246,8 +246,12 @@ def test_silhouette_iou_against_mujoco(task):
 
 # ---------------------------------------------------------------- screen-space culling
 
-CULL_TASKS = ["walker-walk", "cheetah-run", "cartpole-swingup", "finger-spin", "ball_in_cup-catch",
-              "quadruped-walk"]
+# CI runs three (capsules, a tendon string, many primitives); `make test-slow` the other three
+# (cartpole is not culled at all: it checks that routing)
+_slow = pytest.mark.slow
+CULL_TASKS = ["walker-walk", "ball_in_cup-catch", "quadruped-walk",
+              pytest.param("cheetah-run", marks=_slow), pytest.param("cartpole-swingup", marks=_slow),
+              pytest.param("finger-spin", marks=_slow)]
 
 
 @pytest.mark.parametrize("task", CULL_TASKS)
