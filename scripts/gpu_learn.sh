@@ -7,10 +7,7 @@
 # curves and console logs to $OUT. Carry [".whl", ".gpu_extra", ".gl"].
 set -u
 budget=$1; shift
-if [ -z "${NO_PRELUDE:-}" ]; then   # GPU machine: wheels, and the GL libraries MuJoCo's EGL import needs
-  source scripts/gpu_prelude.sh
-  for f in .gl/*.deb; do dpkg -x "$f" / ; done; ldconfig
-fi
+[ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, GL libraries
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" runs/learn
 STEPS=${STEPS:-100000}; SEEDS=${SEEDS:-4}; EXTRA=${EXTRA:-}
 if ! pgrep -f learn_runner >/dev/null; then

@@ -6,7 +6,6 @@
 # detached: scripts/gpu_learn.sh (they outlive a call while the machine stays warm).
 set -u
 source scripts/gpu_prelude.sh
-for f in .gl/*.deb; do dpkg -x "$f" / ; done; ldconfig
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 P="python3 scripts/profile_agent.py --iters 10"
 # 1. Agent after the bias fold (agents/conv.py) and the patch transposed conv (dreamer's decoder):
