@@ -11,8 +11,9 @@ reward and empowerment bounds add up to at least c0 nats". Every C_t term is a p
 the KL is Dreamer's free-nats form (max(mean KL, free_nats), applied per step, so T * that in the
 sum; by default the free nats free only the posterior and the prior is always trained, see
 bounds.kl_free_nats_prior_trained); the empowerment term is summed over the T - 1 transitions
-inside a sequence that do not cross an episode start. The model is trained by gradient descent on -L / T: dividing by the
-constant T keeps Adam and the clip-at-100 on Dreamer's per-step scale and changes no optimum.
+inside a sequence that do not cross an episode start. The model is trained by gradient descent
+on -L / T: dividing by the constant T keeps Adam and the clip-at-100 on Dreamer's per-step scale
+and changes no optimum.
 lambda then takes a projected dual step lambda <- clip(lambda - dual_lr (C - c0), 0, lambda_max)
 with C measured on the batch (it rises while the constraint is violated, falls to 0 once met).
 With `dual=False` (Dreamer, C-Dreamer) lambda stays 1 and -L / T is the plain per-step objective
