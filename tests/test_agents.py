@@ -84,8 +84,10 @@ def test_every_variant_inits_updates_acts(variant):
   assert ("behavior/empowerment" in m) == cfg.empowerment_policy
   if not cfg.dual:
     assert float(m["dual/lambda"]) == 1.0
-  else:   # C is far below c0 = 1000 at init: lambda rises
-    assert float(m["dual/lambda"]) > cfg.lambda_init
+  else:   # C is far below c0 = 1000 at init: lambda takes a projected step up (to its cap)
+    assert float(m["constraint/C"]) < cfg.c0
+    want = min(cfg.lambda_max, cfg.lambda_init - cfg.dual_lr * (float(m["constraint/C"]) - cfg.c0))
+    assert float(m["dual/lambda"]) == pytest.approx(want, rel=1e-5)
   # Params changed everywhere they should.
   for k in ("model", "actor", "value"):
     diff = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), ts.params[k], ts2.params[k])
@@ -160,13 +162,15 @@ def test_dual_step_moves_lambda_the_right_way():
   agent, update, _ = compiled()
   ts = agent.init(jax.random.PRNGKey(0))
   batch = make_batch()
+  # start below the cap (lambda_max = 1 = lambda_init by default) so a rise can show
+  ts = ts.replace(lam=jnp.float32(0.5))
   violated, _ = update(ts.replace(c0=jnp.float32(1e4)), batch, jax.random.PRNGKey(1))
   met, _ = update(ts.replace(c0=jnp.float32(-1e4)), batch, jax.random.PRNGKey(1))
-  slightly, _ = update(ts.replace(c0=jnp.float32(-500.0), lam=jnp.float32(2.0)), batch,
+  slightly, _ = update(ts.replace(c0=jnp.float32(-500.0), lam=jnp.float32(0.8)), batch,
                        jax.random.PRNGKey(1))
   assert float(violated.lam) > float(ts.lam)       # C < c0: lambda rises
   assert float(met.lam) == 0.0                     # C >> c0: lambda falls, projected onto >= 0
-  assert 0.0 < float(slightly.lam) < 2.0           # C > c0 by a few hundred nats: falls a little
+  assert 0.0 < float(slightly.lam) < 0.8           # C > c0 by a few hundred nats: falls a little
 
 
 @pytest.mark.parametrize("pixel", [0, 255])
@@ -276,3 +280,36 @@ def test_inverse_head_fixed_unit_std_and_learned_std():
   assert agents.VARIANTS["infopower-nwj"].inverse_std == 1.0
   with pytest.raises(ValueError, match="inverse_std"):
     agents.AgentConfig(inverse_std=-1.0)
+
+
+def test_model_gradient_ignores_the_actor_and_policy_bonus_forms():
+  """The entropy term of C is a constant of the world model: its gradient must not depend on the
+  actor's parameters (a path through the actor's input features once moved the representation to
+  where the actor happened to be random). And the imagined bonus is log q alone by default, minus
+  log pi with policy_entropy: the two differ by exactly the policy entropy estimate."""
+  agent = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
+  ts = agent.init(jax.random.PRNGKey(0))
+  other_actor = agent.init(jax.random.PRNGKey(7)).params["actor"]
+  batch = make_batch()
+
+  def grad(actor_params):
+    g = jax.grad(lambda m: world_model.model_loss(agent.nets, agent.config, m, actor_params, batch,
+                                                  ts.lam, ts.c0, jax.random.PRNGKey(3))[0])
+    return g(ts.params["model"])
+  g1, g2 = jax.jit(grad)(ts.params["actor"]), jax.jit(grad)(other_actor)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7), g1, g2)
+
+  from mjx_infopower.agents import behavior
+  start = rssm.zero_state(agent.config.deter, agent.config.stoch, (6,))
+  start = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.PRNGKey(4), x.shape), start)
+  mets = {}
+  for ent in (False, True):
+    a = agents.make("infopower-nwj", OBS, A, policy_entropy=ent, **agents.DEBUG_OVERRIDES)
+    assert a.config.policy_entropy == ent
+    _, mets[ent] = behavior.behavior_loss(a.nets, a.config, ts.params["actor"], ts.params["value"],
+                                          ts.params["model"], start, ts.emp_weight,
+                                          jax.random.PRNGKey(5))
+  assert agents.VARIANTS["infopower-nwj"].policy_entropy is False
+  np.testing.assert_allclose(mets[True]["behavior/empowerment"] - mets[False]["behavior/empowerment"],
+                             mets[False]["behavior/entropy"], rtol=1e-4, atol=1e-5)
+  assert abs(float(mets[False]["behavior/entropy"])) > 1e-3   # the check above is not 0 == 0

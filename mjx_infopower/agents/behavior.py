@@ -3,11 +3,14 @@ Hafner et al. 2020, eqs. 5-8): tanh-Gaussian actor and value net trained on lamb
 H-step prior rollouts started from every posterior state of the batch.
 
 Imagined reward of state z_k (k = 1..H), reached from z_{k-1} by a_{k-1} ~ pi(. | z_{k-1}):
-    r_k = E[q(r | z_k)] + w * (log q_psi(a_{k-1} | z_k, z_{k-1}) - log pi(a_{k-1} | z_{k-1}))
-the second term the one-sample empowerment bound (empowerment.py), w the traced empowerment
-weight, present only when cfg.empowerment_policy. The actor maximises the lambda-return by
-backpropagating through the dynamics (Dreamer's analytic gradient); world-model parameters are
-constants here.
+    r_k = E[q(r | z_k)] + w * log q_psi(a_{k-1} | z_k, z_{k-1})
+(the paper's value estimate V(z_t) ~ E[ln q(r_t | z_t) + ln q_psi(a_{t-1} | z_t, z_{t-1})]),
+or, with cfg.policy_entropy, w * (log q_psi - log pi(a_{k-1} | z_{k-1})), the whole one-sample
+empowerment bound (empowerment.py). w is the traced empowerment weight; the term is present only
+when cfg.empowerment_policy. The entropy is off by default: with weight 1 it outweighed a sparse
+reward and kept the policy random (docs/PERF_NOTES.md, the point-mass check).
+The actor maximises the lambda-return by backpropagating through the dynamics (Dreamer's analytic
+gradient); world-model parameters are constants here.
 """
 
 from __future__ import annotations
@@ -68,7 +71,7 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   if cfg.empowerment_policy:
     log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[1:],
                                          feat[:-1], actions)
-    bonus = empowerment.bound(log_q, log_pi)                                   # [H, N]
+    bonus = (empowerment.bound(log_q, log_pi) if cfg.policy_entropy else log_q)  # [H, N]
     reward = reward + emp_weight * bonus
     metrics["behavior/empowerment"] = jnp.mean(bonus)
   value = nets.value.apply(jax.lax.stop_gradient(value_params), feat[1:])[..., 0]  # [H, N]

@@ -77,15 +77,18 @@ class AgentConfig:
   c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
   lambda_init: float = 1.0
   dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)
-  lambda_max: float = 10.0   # c0 is out of reach on these tasks, so lambda sits here: the
-                             # priority of C over I(O;Z) (README "Decisions"; 100 left I ~1%)
+  lambda_max: float = 1.0   # c0 is out of reach on these tasks, so lambda sits at this cap: the
+                            # weight of C against I(O;Z). 10 (and 100) stopped learning (README
+                            # "Decisions"; docs/PERF_NOTES.md, the point-mass check)
 
   # --- behaviour (sec:practical "Planning objective"; Dreamer eq. 6) ---
   horizon: int = 15
   discount: float = 0.99
   lambda_: float = 0.95
-  empowerment_policy: bool = True  # add weight * (log q(a|z',z) - log pi(a|z)) to imagined reward
+  empowerment_policy: bool = True  # add weight * log q(a|z',z) (- log pi) to the imagined reward
   empowerment_weight: float = 1.0
+  policy_entropy: bool = False     # False: the policy's bonus is log q(a | z', z), the paper's
+                                   # value estimate; True: minus log pi too (the bound's H(pi))
   expl_noise: float = 0.3   # Dreamer's Gaussian exploration noise on the action
 
   # --- optimisation ---

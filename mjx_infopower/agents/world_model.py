@@ -102,7 +102,7 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   """-L / T for one batch; returns (loss, (posterior states [B, T, .], metrics, C)).
 
   `lam` and `c0` are traced scalars; gradients flow to `model_params` only (the actor enters the
-  entropy term of C with stop_gradient on its parameters).
+  entropy term of C with stop_gradient on its parameters and on its input features).
   """
   obs, action, reward, first = batch["obs"], batch["action"], batch["reward"], batch["first"]
   B, T = first.shape
@@ -136,7 +136,11 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
       valid = jnp.logical_not(first[:, 1:]).astype(jnp.float32)                    # [B, T-1]
       log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[:, 1:],
                                            feat[:, :-1], action[:, 1:])
-      mean, std = nets.actor.apply(jax.lax.stop_gradient(actor_params), feat[:, :-1])
+      # H(pi(. | z_{t-1})) is a constant of the model: the data's actions came from the policy,
+      # whatever z is, so no gradient may reach the features through the actor (it would move
+      # the representation to where the actor happens to be random).
+      mean, std = nets.actor.apply(jax.lax.stop_gradient(actor_params),
+                                   jax.lax.stop_gradient(feat[:, :-1]))
       _, log_pi = dists.tanh_gaussian_sample(k_ent, mean, std)
       emp = empowerment.bound(log_q, log_pi)                                       # [B, T-1]
       c_seq = c_seq + jnp.mean(jnp.sum(valid * emp, axis=1))
