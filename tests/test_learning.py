@@ -1,0 +1,22 @@
+"""The agent learns: the real agent and training program on the point-mass fake
+(scripts/learn_check.py; ~30 s a run on 2 cores). A policy that does not steer scores ~0-5 of 50;
+after 30 iterations these settings scored 26-45 (infopower-nwj, 3 seeds) and 17-31 (dreamer);
+lambda_max = 10, the setting that did not learn cartpole, scored 1-13 (docs/PERF_NOTES.md)."""
+import importlib.util
+import os
+
+import pytest
+
+_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts",
+                     "learn_check.py")
+_spec = importlib.util.spec_from_file_location("learn_check", _PATH)
+learn_check = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(learn_check)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["infopower-nwj", "dreamer"])
+def test_variant_learns_the_point_mass(variant):
+  evals = learn_check.run(variant, seed=0, iters=30, overrides={}, log=lambda *a, **k: None)
+  assert evals[-1] >= 15.0, evals
+
