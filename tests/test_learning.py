@@ -1,7 +1,8 @@
 """The agent learns: the real agent and training program on the point-mass fake
 (scripts/learn_check.py; ~30 s a run on 2 cores). A policy that does not steer scores ~0-5 of 50;
-after 30 iterations these settings scored 26-45 (infopower-nwj, 3 seeds) and 17-31 (dreamer);
-lambda_max = 10, the setting that did not learn cartpole, scored 1-13 (docs/PERF_NOTES.md)."""
+after 30 iterations the defaults scored 33-49 (infopower-nwj, seeds 0-3) and 19-31 (dreamer,
+seeds 0-1); lambda_max = 10, the setting that did not learn cartpole, scored 1-13
+(docs/PERF_NOTES.md)."""
 import importlib.util
 import os
 

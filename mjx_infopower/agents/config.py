@@ -71,9 +71,13 @@ class AgentConfig:
   obs_bound: str = "nwj"    # "nwj" | "nce" | "ba" (Dreamer's reconstruction) | "none"
   empowerment_repr: bool = True   # inverse-dynamics log-lik + policy entropy inside C_t
   dual: bool = True         # Lagrangian with dual descent on lambda; False: lambda fixed at 1
-  free_nats: float = 3.0    # Dreamer: KL clipped below at 3 nats (mean over B x T)
-  free_nats_prior: bool = True  # the prior keeps learning below free_nats (only the posterior is
-                                # freed; bounds.kl_free_nats_prior_trained); False: Dreamer's form
+  free_nats: float = 1.0    # KL clipped below at 1 nat (mean over B x T; DreamerV2's value).
+                            # Dreamer's 3 left the KL of contrastive models below it (no
+                            # gradient: the prior never trained); `dreamer` keeps 3
+  free_nats_prior: bool = False  # Dreamer's form: below free_nats neither side gets a gradient.
+                                 # True: the prior keeps learning below free_nats (only the
+                                 # posterior is freed; bounds.kl_free_nats_prior_trained), which
+                                 # stopped the contrastive term from learning (README "Decisions")
   c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
   lambda_init: float = 1.0
   dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)
@@ -143,7 +147,7 @@ VARIANTS: dict[str, AgentConfig] = {
     "infopower-nce": _BASE.replace(obs_bound="nce"),
     "infopower-nwj-nopolicy": _BASE.replace(empowerment_policy=False),
     "dreamer": _BASE.replace(obs_bound="ba", empowerment_repr=False, empowerment_policy=False,
-                             dual=False),
+                             dual=False, free_nats=3.0),
     "c-dreamer": _BASE.replace(obs_bound="nce", empowerment_repr=False, empowerment_policy=False,
                                dual=False),
     "nongenerative-dreamer": _BASE.replace(empowerment_repr=False, empowerment_policy=False),

@@ -9,7 +9,7 @@ paper's sum over t = 0..H-1, H the sequence length, 50 at the paper's settings) 
 over the B sequences of the batch. So the constraint reads "per sequence of T steps, the forward,
 reward and empowerment bounds add up to at least c0 nats". Every C_t term is a per-step quantity:
 the KL is Dreamer's free-nats form (max(mean KL, free_nats), applied per step, so T * that in the
-sum; by default the free nats free only the posterior and the prior is always trained, see
+sum; `free_nats_prior=True` trains the prior below the free nats instead, see
 bounds.kl_free_nats_prior_trained); the empowerment term is summed over the T - 1 transitions
 inside a sequence that do not cross an episode start. The model is trained by gradient descent
 on -L / T: dividing by the constant T keeps Adam and the clip-at-100 on Dreamer's per-step scale

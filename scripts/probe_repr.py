@@ -1,0 +1,140 @@
+"""Does the world model's latent carry the simulator state? A linear probe, on CPU in minutes.
+
+Random-action episodes of a task (no distractor by default) are collected once; then each variant's
+agent is trained with `agent.update` on windows of the first episodes (the data held fixed, so
+only the representation differs), and every --every updates a ridge regression from posterior
+features (`agent.latents`) to qpos / qvel is scored: R^2 per dimension, averaged, on a random 20%
+of the frames of every episode, fitted on the other 80% (an episode split confounds the probe with
+the cart's drift: held-out positions fall outside the training range). The random-init encoder is
+the reference at update 0.
+
+  python scripts/probe_repr.py --task cartpole-balance_sparse --variants infopower-nwj,dreamer
+
+Prints a table (variant x update: I(O;Z) or reconstruction, R^2 qpos, R^2 qvel) and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_infopower import agents, envs
+from mjx_infopower.train import rollout
+
+# The CPU small-run sizes (BENCHMARKS.md, "CPU small-scale"): about a quarter of the paper's.
+SMALL = dict(encoder_channels=(16, 32, 64, 128), units=200, deter=100, rssm_hidden=100,
+             critic_dim=100)
+
+
+def collect(task: str, episodes: int, length: int, distractor, seed: int) -> dict:
+  env = envs.make(task, distractor=distractor)
+
+  def act(carry, obs, prev_action, first, key):
+    return carry, jax.random.uniform(key, (env.action_size,), minval=-1.0, maxval=1.0)
+
+  keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+  run = jax.jit(jax.vmap(lambda k: rollout.rollout(env, act, jnp.zeros(()), k, length, None)))
+  return jax.tree.map(np.asarray, run(keys)), env
+
+
+def r2(train_x, train_y, test_x, test_y, ridge=1e-3) -> float:
+  """Mean over target dims of the held-out R^2 of a ridge regression (features standardised)."""
+  mu, sd = train_x.mean(0), train_x.std(0) + 1e-6
+  tx, vx = (train_x - mu) / sd, (test_x - mu) / sd
+  tx, vx = np.c_[tx, np.ones(len(tx))], np.c_[vx, np.ones(len(vx))]
+  w = np.linalg.solve(tx.T @ tx + ridge * len(tx) * np.eye(tx.shape[1]), tx.T @ train_y)
+  pred = vx @ w
+  ss_res = ((test_y - pred) ** 2).sum(0)
+  ss_tot = ((test_y - test_y.mean(0)) ** 2).sum(0) + 1e-12
+  return float(np.mean(1.0 - ss_res / ss_tot))
+
+
+def probe(agent, params, data, test_mask) -> dict:
+  lat = np.asarray(jax.jit(agent.latents)(params, {k: jnp.asarray(data[k]) for k in
+                                                  ("obs", "action", "reward", "first")}))
+  lat = lat.reshape(-1, lat.shape[-1])
+  out = {}
+  for key in ("qpos", "qvel"):
+    y = data[key].reshape(-1, data[key].shape[-1])
+    out["r2/" + key] = r2(lat[~test_mask], y[~test_mask], lat[test_mask], y[test_mask])
+  return out
+
+
+def main(argv=None):
+  p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  p.add_argument("--task", default="cartpole-balance_sparse")
+  p.add_argument("--variants", default="infopower-nwj,c-dreamer,dreamer")
+  p.add_argument("--distractor", default="none")
+  p.add_argument("--episodes", type=int, default=10, help="random episodes collected")
+  p.add_argument("--train-episodes", type=int, default=8, help="of which the agent trains on the first N")
+  p.add_argument("--length", type=int, default=250, help="agent steps per episode")
+  p.add_argument("--updates", type=int, default=300)
+  p.add_argument("--every", type=int, default=100)
+  p.add_argument("--batch", type=int, default=16)
+  p.add_argument("--seq-len", type=int, default=32)
+  p.add_argument("--seed", type=int, default=0)
+  p.add_argument("--full-size", action="store_true", help="the paper's network sizes (slow on CPU)")
+  p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+  p.add_argument("--out", default="probe_repr.json")
+  a = p.parse_args(argv)
+  overrides = {} if a.full_size else dict(SMALL)
+  for kv in a.set:
+    k, v = kv.split("=", 1)
+    overrides[k] = json.loads(v)
+  t0 = time.time()
+  data, env = collect(a.task, a.episodes, a.length, None if a.distractor == "none" else a.distractor, a.seed)
+  n_train = a.train_episodes
+  test_mask = np.random.default_rng(a.seed).random(a.episodes * (a.length + 1)) < 0.2
+  print(f"collected {a.episodes} x {a.length + 1} frames of {a.task} in {time.time() - t0:.0f} s")
+  train = {k: jnp.asarray(data[k][:n_train]) for k in ("obs", "action", "reward", "first")}
+  results = []
+  for variant in a.variants.split(","):
+    agent = agents.make(variant, env_obs := tuple(data["obs"].shape[2:]), env.action_size, **overrides)
+    del env_obs
+    ts = agent.init(jax.random.PRNGKey(a.seed))
+
+    def sample(key):
+      ke, ks = jax.random.split(key)
+      ep = jax.random.randint(ke, (a.batch,), 0, n_train)
+      st = jax.random.randint(ks, (a.batch,), 0, a.length + 1 - a.seq_len)
+      idx = st[:, None] + jnp.arange(a.seq_len)[None]
+      b = {k: v[ep[:, None], idx] for k, v in train.items()}
+      return {**b, "first": b["first"].at[:, 0].set(True)}
+
+    @jax.jit
+    def step(ts, key):
+      kb, ku = jax.random.split(key)
+      return agent.update(ts, sample(kb), ku)
+
+    key, m, t1 = jax.random.PRNGKey(a.seed + 1), {}, time.time()
+    for u in range(a.updates + 1):
+      if u % a.every == 0:
+        row = {"variant": variant, "updates": u, **probe(agent, ts.params, data, test_mask)}
+        for name in ("mi/obs", "loss/recon", "loss/kl", "loss/reward"):
+          if name in m:
+            row[name] = float(m[name])
+        results.append(row)
+        print(f"  {variant:22s} {u:5d} updates  " + "  ".join(
+            f"{k} {v:.3f}" for k, v in row.items() if k not in ("variant", "updates")) +
+            f"  ({time.time() - t1:.0f} s)", flush=True)
+      if u < a.updates:
+        key, k = jax.random.split(key)
+        ts, m = step(ts, k)
+  print("\n| variant | updates | R^2 qpos | R^2 qvel | I(O;Z) / recon | KL |")
+  print("|---|---|---|---|---|---|")
+  for r in results:
+    obs_term = r.get("mi/obs", r.get("loss/recon", float("nan")))
+    print(f"| {r['variant']} | {r['updates']} | {r['r2/qpos']:.3f} | {r['r2/qvel']:.3f} | "
+          f"{obs_term:.3f} | {r.get('loss/kl', float('nan')):.2f} |")
+  with open(a.out, "w") as f:
+    json.dump({"args": vars(a), "overrides": overrides, "results": results}, f, indent=1)
+  print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+  main()
