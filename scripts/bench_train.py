@@ -23,6 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mjx_infopower.train import cli  # noqa: E402
 from mjx_infopower.train import config as config_lib  # noqa: E402
 from mjx_infopower.train import program  # noqa: E402
 from mjx_infopower.train import sharding  # noqa: E402
@@ -88,12 +89,7 @@ def main(argv=None):
   args = p.parse_args(argv)
   over = {k: v for k, v in (("task", args.task), ("variant", args.variant),
                             ("distractor", args.distractor)) if v is not None}
-  for item in args.set:
-    k, v = item.split("=", 1)
-    try:
-      over[k] = json.loads(v)
-    except json.JSONDecodeError:
-      over[k] = v
+  over.update(cli.parse_overrides(args.set))
   rows = []
   for n in args.seeds:
     cfg = config_lib.load(args.preset, **{**over, "seeds": n})

@@ -25,7 +25,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from mjx_infopower import agents  # noqa: E402
-from mjx_infopower.train import config, program  # noqa: E402
+from mjx_infopower.train import cli, config, program  # noqa: E402
 from tests.test_train_fakes import FakeEnv  # noqa: E402
 
 SMALL = dict(encoder_channels=(16, 32), deter=32, stoch=8, rssm_hidden=32, units=64, layers=2,
@@ -64,13 +64,7 @@ def main(argv=None):
                  help="AgentConfig override, value parsed as JSON")
   p.add_argument("--out", default="")
   a = p.parse_args(argv)
-  overrides = {}
-  for kv in a.set:
-    k, v = kv.split("=", 1)
-    try:
-      overrides[k] = json.loads(v)
-    except json.JSONDecodeError:
-      overrides[k] = v
+  overrides = cli.parse_overrides(a.set)
   rows = {int(s): run(a.variant, int(s), a.iters, overrides) for s in a.seeds.split(",")}
   last = [r[-1] for r in rows.values()]
   print(f"\n| variant | overrides | seeds | eval return at iteration {a.iters} | mean |")

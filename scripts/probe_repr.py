@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjx_infopower import agents, envs
-from mjx_infopower.train import rollout
+from mjx_infopower.train import cli, rollout
 
 # The CPU small-run sizes (BENCHMARKS.md, "CPU small-scale"): about a quarter of the paper's.
 SMALL = dict(encoder_channels=(16, 32, 64, 128), units=200, deter=100, rssm_hidden=100,
@@ -54,9 +54,10 @@ def r2(train_x, train_y, test_x, test_y, ridge=1e-3) -> float:
   return float(np.mean(1.0 - ss_res / ss_tot))
 
 
-def probe(agent, params, data, test_mask) -> dict:
-  lat = np.asarray(jax.jit(agent.latents)(params, {k: jnp.asarray(data[k]) for k in
-                                                  ("obs", "action", "reward", "first")}))
+def probe(latents_fn, params, data, test_mask) -> dict:
+  """R^2 of qpos / qvel from `latents_fn(params, batch)` (a jitted agent.latents) on test_mask."""
+  lat = np.asarray(latents_fn(params, {k: jnp.asarray(data[k]) for k in
+                                       ("obs", "action", "reward", "first")}))
   lat = lat.reshape(-1, lat.shape[-1])
   out = {}
   for key in ("qpos", "qvel"):
@@ -82,10 +83,7 @@ def main(argv=None):
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
   p.add_argument("--out", default="probe_repr.json")
   a = p.parse_args(argv)
-  overrides = {} if a.full_size else dict(SMALL)
-  for kv in a.set:
-    k, v = kv.split("=", 1)
-    overrides[k] = json.loads(v)
+  overrides = {**({} if a.full_size else SMALL), **cli.parse_overrides(a.set)}
   t0 = time.time()
   data, env = collect(a.task, a.episodes, a.length, None if a.distractor == "none" else a.distractor, a.seed)
   n_train = a.train_episodes
@@ -94,8 +92,8 @@ def main(argv=None):
   train = {k: jnp.asarray(data[k][:n_train]) for k in ("obs", "action", "reward", "first")}
   results = []
   for variant in a.variants.split(","):
-    agent = agents.make(variant, env_obs := tuple(data["obs"].shape[2:]), env.action_size, **overrides)
-    del env_obs
+    agent = agents.make(variant, tuple(data["obs"].shape[2:]), env.action_size, **overrides)
+    latents_fn = jax.jit(agent.latents)   # compiled once per variant, reused by every probe
     ts = agent.init(jax.random.PRNGKey(a.seed))
 
     def sample(key):
@@ -114,7 +112,7 @@ def main(argv=None):
     key, m, t1 = jax.random.PRNGKey(a.seed + 1), {}, time.time()
     for u in range(a.updates + 1):
       if u % a.every == 0:
-        row = {"variant": variant, "updates": u, **probe(agent, ts.params, data, test_mask)}
+        row = {"variant": variant, "updates": u, **probe(latents_fn, ts.params, data, test_mask)}
         for name in ("mi/obs", "loss/recon", "loss/kl", "loss/reward"):
           if name in m:
             row[name] = float(m[name])

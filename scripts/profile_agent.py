@@ -35,6 +35,7 @@ import jax.numpy as jnp  # noqa: E402
 
 from mjx_infopower import agents  # noqa: E402
 from mjx_infopower.agents import behavior, world_model  # noqa: E402
+from mjx_infopower.train import cli  # noqa: E402
 from scripts.bench_agent import random_batch  # noqa: E402
 
 # jax.named_scope names set in the agent code, innermost first wins when several match
@@ -196,9 +197,7 @@ def main(argv=None):
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides["horizon"] = args.horizon
-  for kv in args.set:
-    k, v = kv.split("=", 1)
-    overrides[k] = json.loads(v)
+  overrides.update(cli.parse_overrides(args.set))
   dev = jax.devices()[0]
   print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, {args.variant} "
         f"B={args.batch} T={args.length} H={args.horizon} {args.image}x{args.image} {overrides}")

@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from mjx_infopower.train import cli
 from mjx_infopower.train import config
 
@@ -27,6 +29,17 @@ def test_flags_come_from_the_config_dataclass():
   assert _parse(["--logdir", "x"]) == config.TrainConfig()            # paper defaults
   debug = _parse(["--logdir", "x", "--preset", "debug", "--batch-size", "3"])
   assert debug.batch_size == 3 and debug.updates_per_iter == config.PRESETS["debug"]["updates_per_iter"]
+
+
+def test_key_value_overrides_parse_and_bad_items_name_the_flag():
+  assert cli.parse_overrides(["a=1", "b=lax", "c=[1, 2]", "d=x=y"]) == {
+      "a": 1, "b": "lax", "c": [1, 2], "d": "x=y"}
+  with pytest.raises(ValueError, match=r"--set expects KEY=VALUE, got 'oops'"):
+    cli.parse_overrides(["a=1", "oops"])
+  with pytest.raises(ValueError, match=r"--agent expects KEY=VALUE, got 'deter'"):
+    _parse(["--logdir", "x", "--agent", "deter"])
+  with pytest.raises(ValueError, match=r"--per-seed expects KEY=V1,V2,..., got 'c0'"):
+    _parse(["--logdir", "x", "--per-seed", "c0"])
 
 
 def test_debug_preset_end_to_end(tmp_path):

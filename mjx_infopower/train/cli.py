@@ -33,6 +33,18 @@ def _json_or_str(v: str):
     return v
 
 
+def parse_overrides(items, flag: str = "--set", parse=_json_or_str, metavar: str = "KEY=VALUE") -> dict:
+  """["KEY=VALUE", ...] -> {KEY: parse(VALUE)} (VALUE as JSON where it parses, else the string);
+  an item without "=" is refused, naming `flag`. Shared by this CLI and the scripts' --set."""
+  out = {}
+  for item in items:
+    if "=" not in item:
+      raise ValueError(f"{flag} expects {metavar}, got {item!r}")
+    k, v = item.split("=", 1)
+    out[k] = parse(v)
+  return out
+
+
 def _flag(name: str) -> str:
   return "--" + name.replace("_", "-")
 
@@ -72,14 +84,8 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
     if value is None:
       continue
     if f.name in _DICT_PARSERS:
-      _, parse = _DICT_PARSERS[f.name]
-      d = {}
-      for item in value:
-        if "=" not in item:
-          raise ValueError(f"{_flag(f.name)} expects {_DICT_PARSERS[f.name][0]}, got {item!r}")
-        k, v = item.split("=", 1)
-        d[k] = parse(v)
-      value = d
+      metavar, parse = _DICT_PARSERS[f.name]
+      value = parse_overrides(value, _flag(f.name), parse, metavar)
     out[f.name] = value
   return out
 
