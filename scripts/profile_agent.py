@@ -204,6 +204,13 @@ def main(argv=None):
   print(f"{'dtype':9s} {'conv':8s} {'seeds':>5s} {'part':9s} {'ms/call':>9s} {'ms/seed':>8s} "
         f"{'compile s':>9s}")
   rows, last = [], None
+  out = {"meta": {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__,
+                  "args": vars(args)}, "rows": rows}
+
+  def save():   # after every row: a call cut by its time limit keeps what it measured
+    with open(args.out, "w") as f:
+      json.dump(out, f, indent=2)
+
   for dtype in args.dtypes.split(","):
     for impl in args.conv_impl.split(","):
       agent = agents.make(args.variant, (args.image, args.image, 3), args.action_size,
@@ -223,12 +230,11 @@ def main(argv=None):
                "vmapped": bool(s), "part": name, "ms_per_call": 1e3 * dt,
                "ms_per_seed": 1e3 * dt / max(s, 1), "compile_s": comp}
           rows.append(r)
+          save()
           print(f"{dtype:9s} {impl:8s} {str(max(s, 1)) + ('' if s else '*'):>5s} {name:9s} "
                 f"{r['ms_per_call']:9.2f} {r['ms_per_seed']:8.2f} {comp:9.1f}", flush=True)
           if name == "update":
             last = (compiled, ts, batch, step_keys, dtype, impl, s)
-  out = {"meta": {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__,
-                  "args": vars(args)}, "rows": rows}
   if args.trace and last is not None:
     compiled, ts, batch, keys, dtype, impl, s = last
     with jax.profiler.trace(args.trace_dir, create_perfetto_trace=True):
@@ -251,8 +257,7 @@ def main(argv=None):
       print("  top kernels:")
       for k, v in list(summ["top_kernels_us"].items())[:15]:
         print(f"    {v / n / 1e3:8.2f} ms  {k}")
-  with open(args.out, "w") as f:
-    json.dump(out, f, indent=2)
+  save()
   print(f"wrote {args.out}")
 
 
