@@ -12,17 +12,16 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
 P="python3 scripts/profile_agent.py --iters 10"
 # 1. Agent after the bias fold (agents/conv.py): predicted 4-seed f32 update 60-70 ms on the H100
-#    (was 86). Two compilations. Then bf16, and the trace of the 4-seed f32 update.
-timeout 90 $P --dtypes float32 --seeds 0,4 --parts update --out "$OUT/prof_nwj_f32.json"
+#    (was 86). Two compilations; the rows are saved before the device trace of the 4-seed update
+#    (3 updates, where its time goes) runs on the same compiled function. Then bf16.
+timeout 100 $P --dtypes float32 --seeds 0,4 --parts update --trace --trace-dir /tmp/tr --out "$OUT/prof_nwj_f32.json"
 timeout 90 $P --dtypes bfloat16 --seeds 0,4 --parts update --out "$OUT/prof_nwj_bf16.json"
 # 2. Env rows of issue 2 at 8192 envs, no shadows (renderer without culling on GPU). cartpole
 #    physics and render were measured on an H200 in the fourth session; composite and walker not.
 timeout 200 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
   --shadows 0 --dm-control-steps 0 --warp-steps 0 --distractor natural --out "$OUT/env.json"
-# 3. Where the update's time goes (device trace, 3 updates).
-timeout 90 $P --dtypes float32 --seeds 4 --parts update --trace --trace-dir /tmp/tr --out "$OUT/prof_nwj_trace.json"
-# 4. Dreamer (patch transposed conv) on an H100, to compare with the 646 ms nn.ConvTranspose
+# 3. Dreamer (patch transposed conv) on an H100, to compare with the 646 ms nn.ConvTranspose
 #    model gradient measured there (H200, fourth session: 78 ms).
 timeout 90 $P --variant dreamer --dtypes float32 --seeds 4 --parts model,update --out "$OUT/prof_dreamer.json"
-# 5. Quadruped contact pruning on GPU (helper's prediction: physics 1.2-1.4x, env step 1.1-1.2x).
+# 4. Quadruped contact pruning on GPU (helper's prediction: physics 1.2-1.4x, env step 1.1-1.2x).
 timeout 100 python3 scripts/quadruped_contacts.py bench --batch 8192 --bench-steps 10 --repeats 3

@@ -31,7 +31,8 @@ SMALL = dict(encoder_channels=(16, 32, 64, 128), units=200, deter=100, rssm_hidd
              critic_dim=100)
 
 
-def collect(task: str, episodes: int, length: int, distractor, seed: int) -> dict:
+def collect(task: str, episodes: int, length: int, distractor, seed: int) -> tuple[dict, object]:
+  """`episodes` random-action episodes of `length` agent steps: (arrays [E, length + 1, ...], env)."""
   env = envs.make(task, distractor=distractor)
 
   def act(carry, obs, prev_action, first, key):
