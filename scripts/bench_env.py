@@ -43,6 +43,8 @@ def parse_args(argv=None):
   p.add_argument("--warp-steps", type=int, default=50, help="agent steps for Playground+Warp (0: skip)")
   p.add_argument("--mujoco-gl", default=os.environ.get("MUJOCO_GL") or ("egl" if shutil.which("nvidia-smi") else "osmesa"))
   p.add_argument("--shadows", type=int, default=1, help="1: renderer shadow rays (default), 0: none")
+  p.add_argument("--render-impl", default="xla", choices=["xla", "pallas"],
+                 help="envs.make(render_impl=...): pallas = fused ray kernels (GPU)")
   p.add_argument("--out", default="results.json")
   return p.parse_args(argv)
 
@@ -71,7 +73,7 @@ def bench_ours(task: str, batch: int, mode: str, args) -> dict:
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   env = envs.make(task, image_size=args.image_size, action_repeat=args.action_repeat,
                   distractor=args.distractor if mode == "composite" else None,
-                  shadows=bool(args.shadows))
+                  shadows=bool(args.shadows), render_impl=args.render_impl)
 
   def one(s, a):
     if mode == "physics":

@@ -3,7 +3,7 @@
     PYTHONPATH=. .venv/bin/python scripts/bench_render.py --task walker-walk --batch 1 64 \
         --size 64 --out results.json
 
-Prints a table (task, batch, shadows, fusion barriers, culling, compile s, frames/s, ms per batch)
+Prints a table (task, batch, shadows, fusion barriers, culling, impl, compile s, frames/s, ms per batch)
 and writes it as JSON. On GPU try e.g. `--batch 1024 8192 --barriers both --cull both`.
 States are random joint configurations posed by MuJoCo; the timing excludes physics.
 """
@@ -40,10 +40,11 @@ def posed_batch(m, batch, seed=0):
   return mjx.put_data(m, d, impl="jax"), {k: jnp.asarray(np.stack(v)) for k, v in fields.items()}
 
 
-def bench(m, camera, batch, size, shadows, barriers, iters, cull=False, cull_tile=8, cull_k=2):
+def bench(m, camera, batch, size, shadows, barriers, iters, cull=False, cull_tile=8, cull_k=2,
+          impl="xla"):
   renderer = render.make_renderer(m, camera=camera, height=size, width=size, shadows=shadows,
                                   fusion_barriers=barriers, cull=cull, cull_tile=cull_tile,
-                                  cull_k=cull_k)
+                                  cull_k=cull_k, impl=impl)
   template, fields = posed_batch(m, batch)
   fn = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))
   t0 = time.perf_counter()
@@ -55,7 +56,7 @@ def bench(m, camera, batch, size, shadows, barriers, iters, cull=False, cull_til
     out = compiled(fields)
   jax.block_until_ready(out)
   dt = (time.perf_counter() - t0) / iters
-  return {"batch": batch, "size": size, "shadows": shadows, "barriers": barriers,
+  return {"batch": batch, "size": size, "shadows": shadows, "barriers": barriers, "impl": impl,
           "cull": cull, "cull_tile": cull_tile, "cull_k": cull_k, "compile_s": compile_s,
           "fps": batch / dt, "ms_per_batch": 1e3 * dt}
 
@@ -74,6 +75,9 @@ def main():
   p.add_argument("--cull-tile", type=int, nargs="+", default=[8], help="tile side(s) in pixels")
   p.add_argument("--cull-k", type=int, nargs="+", default=[2],
                  help="candidates per tile, type and chunk")
+  p.add_argument("--impl", choices=["xla", "pallas", "both"], default="xla",
+                 help="make_renderer(impl=...): pallas = the fused ray kernel (kernels/raytrace.py; "
+                      "no culling; on CPU it runs interpreted, i.e. slowly)")
   p.add_argument("--out", default=None)
   args = p.parse_args()
   m = reference.load_model(args.task)
@@ -83,21 +87,33 @@ def main():
   # culling off has no tile / k; on: every tile x k combination
   cull_opts = [(False, 8, 2)] * (args.cull != "on") + [
       (True, t, k) for t, k in itertools.product(args.cull_tile, args.cull_k)] * (args.cull != "off")
+  impls = ["xla", "pallas"] if args.impl == "both" else [args.impl]
+  # the kernel has no culling: pallas runs once per (barriers, shadows, batch), with cull off
+  configs = [(impl, c) for impl in impls for c in cull_opts if impl == "xla" or not c[0]]
+  if not configs:
+    p.error("--impl pallas needs --cull off or both")
   rows = []
   print(f"device: {jax.devices()[0].device_kind}")
-  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'compile s':>11}"
+  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'impl':>8}{'compile s':>11}"
         f"{'frames/s':>12}{'ms/batch':>10}")
-  for barriers, shadows, (cull, tile, k), b in itertools.product(barrier_opts, shadow_opts,
-                                                                 cull_opts, args.batch):
-    r = dict(task=args.task, device=jax.devices()[0].device_kind,
-             **bench(m, camera, b, args.size, shadows, barriers, args.iters, cull, tile, k))
-    rows.append(r)
+  for barriers, shadows, (impl, (cull, tile, k)), b in itertools.product(barrier_opts, shadow_opts,
+                                                                         configs, args.batch):
     cull_s = f"{tile}px/k{k}" if cull else "off"
-    print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{cull_s:>10}"
+    try:
+      r = dict(task=args.task, device=jax.devices()[0].device_kind,
+               **bench(m, camera, b, args.size, shadows, barriers, args.iters, cull, tile, k, impl))
+    except Exception as e:  # pylint: disable=broad-except  (a failed config must not lose the rest)
+      print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{cull_s:>10}{impl:>8}  "
+            f"FAILED: {type(e).__name__}: {str(e)[:300]}", flush=True)
+      rows.append(dict(task=args.task, batch=b, shadows=shadows, barriers=barriers, impl=impl,
+                       cull=cull, error=f"{type(e).__name__}: {e}"[:2000]))
+      continue
+    rows.append(r)
+    print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{cull_s:>10}{impl:>8}"
           f"{r['compile_s']:>11.1f}{r['fps']:>12.1f}{r['ms_per_batch']:>10.2f}", flush=True)
-  if args.out:
-    with open(args.out, "w") as f:
-      json.dump(rows, f, indent=1)
+    if args.out:  # after every row: a run cut by a time limit keeps what it measured
+      with open(args.out, "w") as f:
+        json.dump(rows, f, indent=1)
 
 
 if __name__ == "__main__":

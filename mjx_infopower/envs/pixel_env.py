@@ -52,6 +52,8 @@ class EnvConfig:
   grayscale: bool = False          # grey distractor videos (Kinetics setting, Table 2)
   shadows: bool = True             # renderer shadow rays (as MuJoCo draws them); False is ~1.6x
                                    # faster to render on an H100 (BENCHMARKS.md)
+  render_impl: str = "xla"         # "xla" | "pallas": the renderer's ray passes as fused kernels
+                                   # (kernels/raytrace.py; for GPU: interpreted, slow, on CPU)
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
@@ -71,6 +73,8 @@ class EnvConfig:
       raise ValueError(f"distractor must be one of {DISTRACTORS}, got {self.distractor!r}")
     if self.level not in (1, 2, 3):
       raise ValueError(f"level must be 1, 2 or 3, got {self.level!r}")
+    if self.render_impl not in ("xla", "pallas"):
+      raise ValueError(f"render_impl must be 'xla' or 'pallas', got {self.render_impl!r}")
     if self.contacts not in ("pruned", "full"):
       raise ValueError(f"contacts must be 'pruned' or 'full', got {self.contacts!r}")
 
@@ -84,7 +88,7 @@ class PixelEnv:
     self._template = mjx.make_data(task.mjx_model)
     size = config.image_size
     self._renderer = render_lib.make_renderer(task.mj_model, camera=task.spec.camera, height=size, width=size,
-                                              shadows=config.shadows)
+                                              shadows=config.shadows, impl=config.render_impl)
     self._distractor = None
     if config.distractor is not None:
       from mjx_infopower import distractors  # pylint: disable=g-import-not-at-top  (imports envs)

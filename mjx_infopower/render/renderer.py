@@ -39,6 +39,7 @@ class Renderer:
   floor_geom_ids: tuple
   scene: scene_lib.Scene
   lights: scene_lib.Lights
+  impl: str = "xla"
 
 
 def camera_rays(fovy_deg: float, height: int, width: int) -> np.ndarray:
@@ -257,7 +258,8 @@ def pose(mx, d):
 
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
                   shadows: bool = True, fusion_barriers: bool = True,
-                  cull: Optional[bool] = None, cull_tile: int = 8, cull_k: int = 2) -> Renderer:
+                  cull: Optional[bool] = None, cull_tile: int = 8, cull_k: int = 2,
+                  impl: str = "xla") -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
@@ -269,10 +271,18 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   to cull_k per type at a time (`trace_culled`, `occluded_culled`; same output as cull=False,
   the reference). cull=None picks by measurement: on for XLA:CPU (1.3-1.8x faster, walker), off
   elsewhere (an H100 ran it 2.6-3.6x slower: the per-tile gathers and overflow loop cost more
-  than the skipped intersections there; docs/PERF_NOTES.md). All static (fix the program).
+  than the skipped intersections there; docs/PERF_NOTES.md). impl: "xla" (the reference) or
+  "pallas": the primary and shadow ray passes as one fused kernel each (kernels/raytrace.py:
+  Triton on GPU, Pallas' slow interpreter elsewhere, so CPU use is for tests); no culling then.
+  All static (fix the program).
   """
+  if impl not in ("xla", "pallas"):
+    raise ValueError(f"render.make_renderer: impl must be 'xla' or 'pallas', got {impl!r}")
+  if impl == "pallas" and cull:
+    raise ValueError("render.make_renderer: cull=True needs impl='xla' (the kernel tests every "
+                     "primitive per ray block itself)")
   if cull is None:
-    cull = jax.default_backend() == "cpu"
+    cull = impl == "xla" and jax.default_backend() == "cpu"
   if not isinstance(mj_model, mujoco.MjModel):
     raise TypeError(f"render.make_renderer: need a mujoco.MjModel, got {type(mj_model).__name__}")
   if not 0 <= camera < mj_model.ncam:
@@ -300,6 +310,9 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   tiles = Tiles(height=height, width=width, th=th, tw=tw, k=int(cull_k),
                 planes=cull_lib.tile_planes(float(mj_model.cam_fovy[camera]), height, width, th, tw))
   cull = cull and any(tiles.culls(typ, b - a) for typ, a, b in sc.slices)  # else: no gain
+  if impl == "pallas":
+    from kernels import raytrace  # pylint: disable=g-import-not-at-top  (imports render)
+    types = tuple(int(t) for t in sc.type)
 
   def render(data):
     pos = jnp.concatenate([data.geom_xpos, data.site_xpos], axis=0)[gather]     # [n_rigid, 3]
@@ -315,7 +328,10 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     cam_pos = data.cam_xpos[camera]
     cam_mat = data.cam_xmat[camera].reshape(3, 3)
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
-    if cull:
+    if impl == "pallas":
+      prims = raytrace.pack(pos, mat, size, cam_pos)
+      t_hit, obj = raytrace.nearest_hit(types, prims, dirs, jnp.asarray(t_lo), jnp.asarray(t_hi))
+    elif cull:
       t_hit, obj = trace_culled(sc, tiles, pos, mat, size, cam_pos, cam_mat, dirs, t_lo, t_hi,
                                 fusion_barriers)
     else:
@@ -348,6 +364,8 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
       base = jnp.where(textured[:, None], base * texel, base)
 
     def shadow(origins, to_light, max_t):
+      if impl == "pallas":
+        return raytrace.occluded(types, prims, origins, to_light, max_t)
       if not cull:
         return occluded(sc, pos, mat, size, origins, to_light, max_t, fusion_barriers)
       # shading ignores shadows of sky pixels and of surfaces facing away (n.l <= 0): margin
@@ -363,4 +381,4 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     return {"rgb": rgb.reshape(height, width, 3), "segmentation": seg.reshape(height, width)}
 
   return Renderer(render=render, camera=int(camera), height=int(height), width=int(width),
-                  floor_geom_ids=sc.floor_geom_ids, scene=sc, lights=lights)
+                  floor_geom_ids=sc.floor_geom_ids, scene=sc, lights=lights, impl=impl)

@@ -1,0 +1,158 @@
+"""kernels/raytrace.py against its pure-JAX references (render.renderer.trace / occluded), on fresh
+random scenes and rays, and through the whole renderer; plus its lowering to Triton for CUDA,
+checked here on the CPU (jax.export lowers without a GPU; only PTX compilation needs one)."""
+
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from kernels import raytrace
+from mjx_infopower import render
+from mjx_infopower.render import intersect, reference
+from mjx_infopower.render import renderer as renderer_lib
+
+sys.path.insert(0, "scripts")
+from bench_render import posed_batch  # noqa: E402  (random posed states of a task)
+
+# every supported type, runs of one type contiguous as in render.scene (a plane first, like a floor)
+TYPES = (intersect.PLANE, intersect.SPHERE, intersect.SPHERE, intersect.CAPSULE, intersect.CAPSULE,
+         intersect.CAPSULE, intersect.ELLIPSOID, intersect.CYLINDER, intersect.BOX, intersect.BOX,
+         intersect.CAPSULE)
+
+
+class _Slices:
+  """The one field of render.scene.Scene that trace/occluded read."""
+
+  def __init__(self, types):
+    runs, start = [], 0
+    for k in range(1, len(types) + 1):
+      if k == len(types) or types[k] != types[start]:
+        runs.append((types[start], start, k))
+        start = k
+    self.slices = tuple(runs)
+
+
+def _rotations(rng, n):
+  q = rng.normal(size=(n, 4))
+  w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+  return np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+                   2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+                   2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], 1).reshape(n, 3, 3)
+
+
+def _scene(seed, n_rays=777):
+  """Random primitives around the origin (a finite floor below them) and camera rays at them."""
+  rng = np.random.default_rng(seed)
+  n = len(TYPES)
+  pos = rng.uniform(-1, 1, (n, 3))
+  mat = _rotations(rng, n)
+  size = rng.uniform(0.1, 0.5, (n, 3))
+  pos[0], mat[0], size[0] = (0.0, 0.0, -1.5), np.eye(3), (2.0, 3.0, 0.1)
+  cam = rng.uniform(-0.5, 0.5, 3) + (0.0, -3.5, 1.0)
+  dirs = rng.uniform(-1.5, 1.5, (n_rays, 3)) - cam
+  dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+  t_lo, t_hi = rng.uniform(0.0, 0.5, n_rays), rng.uniform(3.0, 8.0, n_rays)
+  origins = rng.uniform(-2, 2, (n_rays, 3))
+  max_t = rng.uniform(0.2, 3.0, n_rays)
+  f32 = lambda x: jnp.asarray(x, jnp.float32)
+  return tuple(map(f32, (pos, mat, size, cam, dirs, t_lo, t_hi, origins, max_t)))
+
+
+@pytest.mark.parametrize("seed", [0])
+def test_nearest_hit_matches_trace(seed):
+  pos, mat, size, cam, dirs, t_lo, t_hi, _, _ = _scene(seed)
+  t_ref, i_ref = renderer_lib.trace(_Slices(TYPES), pos, mat, size, cam, dirs, t_lo, t_hi)
+  t_k, i_k = raytrace.nearest_hit(TYPES, raytrace.pack(pos, mat, size, cam), dirs, t_lo, t_hi,
+                                  block=128)
+  t_ref, i_ref, t_k, i_k = map(np.asarray, (t_ref, i_ref, t_k, i_k))
+  hit = np.isfinite(t_ref)
+  assert 0.3 < hit.mean() < 1.0, hit.mean()            # the test sees both hits and misses
+  assert len(set(i_ref[hit])) >= 6, set(i_ref[hit])    # and many primitives
+  # the kernel sums the local-frame products in another order: a ray grazing an edge may flip
+  assert (np.isfinite(t_k) == hit).mean() >= 0.998
+  same = (i_k == i_ref) & hit & np.isfinite(t_k)
+  assert same.sum() >= 0.998 * hit.sum(), (same.sum(), hit.sum())
+  np.testing.assert_allclose(t_k[same], t_ref[same], rtol=1e-4, atol=1e-5)
+  assert np.all(i_k[~np.isfinite(t_k)] == 0)           # misses report index 0, as trace does
+
+
+@pytest.mark.parametrize("seed", [2])
+def test_occluded_matches_reference(seed):
+  pos, mat, size, _, dirs, _, _, origins, max_t = _scene(seed)
+  ref = np.asarray(renderer_lib.occluded(_Slices(TYPES), pos, mat, size, origins, dirs, max_t))
+  got = np.asarray(raytrace.occluded(TYPES, raytrace.pack(pos, mat, size), origins, dirs, max_t,
+                                     block=256))
+  assert 0.05 < ref.mean() < 0.95, ref.mean()
+  assert (got == ref).mean() >= 0.998, (got != ref).sum()
+
+
+def test_vmap_over_frames_equals_each_frame():
+  pos, mat, size, cam, dirs, t_lo, t_hi, _, _ = _scene(4, n_rays=300)
+  cams = jnp.stack([cam, cam + 0.2, cam - 0.3])
+  one = lambda c: raytrace.nearest_hit(TYPES, raytrace.pack(pos, mat, size, c), dirs, t_lo, t_hi)
+  t_b, i_b = jax.vmap(one)(cams)
+  for k in range(3):
+    t_k, i_k = one(cams[k])
+    np.testing.assert_array_equal(np.asarray(i_b[k]), np.asarray(i_k))
+    np.testing.assert_array_equal(np.asarray(t_b[k]), np.asarray(t_k))
+
+
+def test_lowers_to_triton_for_cuda():
+  """The vmapped kernel lowers through Pallas' Triton backend (catches unsupported ops here)."""
+  pytest.importorskip("jax._src.pallas.triton.pallas_call_registration")
+  p = 4096
+
+  def frame(prims, dirs, lo, hi, origins):
+    t, i = raytrace.nearest_hit(TYPES, prims, dirs, lo, hi, interpret=False)
+    return t, i, raytrace.occluded(TYPES, prims, origins, dirs, hi, interpret=False)
+
+  args = (jnp.zeros((4, (len(TYPES) + 1) * raytrace.STRIDE)), jnp.ones((p, 3)), jnp.zeros(p),
+          jnp.ones(p), jnp.ones((p, 3)))
+  check = jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")
+  exported = jax.export.export(jax.jit(jax.vmap(frame, in_axes=(0, None, None, None, None))),
+                               platforms=["cuda"], disabled_checks=[check])(*args)
+  text = exported.mlir_module()
+  assert text.count("xla.gpu.triton") == 2, text.count("xla.gpu.triton")
+  assert "grid_x = 8 : i32, grid_y = 4 : i32" in text   # 4096 rays / 512 per block, 4 frames
+
+
+@pytest.mark.parametrize("task", ["walker-walk"])
+def test_renderer_pallas_matches_xla(task):
+  """Whole frames (shadows on): same segmentation and RGB as the XLA renderer."""
+  m = reference.load_model(task)
+  camera = reference.TASK_CAMERAS[task.split("-")[0]]
+  template, fields = posed_batch(m, 2, seed=5)
+  out = {}
+  for impl in ("xla", "pallas"):
+    r = render.make_renderer(m, camera=camera, impl=impl, cull=False)
+    out[impl] = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))(fields)
+  seg_x, seg_p = np.asarray(out["xla"]["segmentation"]), np.asarray(out["pallas"]["segmentation"])
+  assert len(np.unique(seg_x)) >= 4, np.unique(seg_x)
+  assert (seg_x != seg_p).mean() <= 1e-3
+  diff = np.abs(np.asarray(out["xla"]["rgb"], int) - np.asarray(out["pallas"]["rgb"], int))
+  assert (diff > 1).mean() <= 1e-3, (diff > 1).mean()
+
+
+def test_bad_impl_is_refused():
+  m = reference.load_model("cartpole-balance")
+  with pytest.raises(ValueError, match="impl must be"):
+    render.make_renderer(m, impl="cuda")
+  with pytest.raises(ValueError, match="cull=True needs impl='xla'"):
+    render.make_renderer(m, impl="pallas", cull=True)
+
+
+def test_env_render_impl_override():
+  """envs.make(render_impl="pallas") builds its renderer on the kernel and traces through it (the
+  pixels themselves are compared above, renderer against renderer)."""
+  from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  env = envs.make("cartpole-balance", render_impl="pallas")
+  assert env._renderer.impl == "pallas"  # pylint: disable=protected-access
+  jaxpr = str(jax.make_jaxpr(env.reset)(jax.random.PRNGKey(0)))
+  assert "raytrace_nearest_hit" in jaxpr
+  state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+  assert state.obs.shape == (64, 64, 3) and state.obs.dtype == jnp.uint8, state.obs
+  with pytest.raises(ValueError, match="render_impl"):
+    envs.make("cartpole-balance", render_impl="triton")
