@@ -322,7 +322,10 @@ def bench(batch: int, steps: int, repeats: int, image_size: int, modes=("physics
       keys = jax.random.split(jax.random.PRNGKey(0), batch)
       actions = jax.random.uniform(jax.random.PRNGKey(1), (steps, batch, env.action_size), minval=-1, maxval=1)
       s = jax.jit(jax.vmap(env.reset))(keys)
+      t0 = time.perf_counter()
       jax.block_until_ready(run(s, actions))  # compile
+      print(f"bench {mode}/{contacts}: compiled and ran once in {time.perf_counter() - t0:.0f}s",
+            flush=True)
       runs[contacts] = (run, s, actions, quadruped.n_geom_pairs(env.mj_model))
     best = {c: np.inf for c in runs}
     for _ in range(repeats):
