@@ -41,10 +41,10 @@ def posed_batch(m, batch, seed=0):
 
 
 def bench(m, camera, batch, size, shadows, barriers, iters, cull=False, cull_tile=8, cull_k=2,
-          impl="xla"):
+          impl="xla", loop=None):
   renderer = render.make_renderer(m, camera=camera, height=size, width=size, shadows=shadows,
                                   fusion_barriers=barriers, cull=cull, cull_tile=cull_tile,
-                                  cull_k=cull_k, impl=impl)
+                                  cull_k=cull_k, impl=impl, loop=loop)
   template, fields = posed_batch(m, batch)
   fn = jax.jit(jax.vmap(lambda f: renderer.render(template.replace(**f))))
   t0 = time.perf_counter()
@@ -57,6 +57,7 @@ def bench(m, camera, batch, size, shadows, barriers, iters, cull=False, cull_til
   jax.block_until_ready(out)
   dt = (time.perf_counter() - t0) / iters
   return {"batch": batch, "size": size, "shadows": shadows, "barriers": barriers, "impl": impl,
+          "loop": loop,
           "cull": cull, "cull_tile": cull_tile, "cull_k": cull_k, "compile_s": compile_s,
           "fps": batch / dt, "ms_per_batch": 1e3 * dt}
 
@@ -78,6 +79,9 @@ def main():
   p.add_argument("--impl", choices=["xla", "pallas", "both"], default="xla",
                  help="make_renderer(impl=...): pallas = the fused ray kernel (kernels/raytrace.py; "
                       "no culling; on CPU it runs interpreted, i.e. slowly)")
+  p.add_argument("--loop", choices=["auto", "on", "off", "both"], default="auto",
+                 help="make_renderer(loop=...): ray passes as loops over primitives (auto: on for "
+                      "XLA:CPU when not culling); only with --impl xla and culling off")
   p.add_argument("--out", default=None)
   args = p.parse_args()
   m = reference.load_model(args.task)
@@ -89,19 +93,21 @@ def main():
       (True, t, k) for t, k in itertools.product(args.cull_tile, args.cull_k)] * (args.cull != "off")
   impls = ["xla", "pallas"] if args.impl == "both" else [args.impl]
   # the kernel has no culling: pallas runs once per (barriers, shadows, batch), with cull off
-  configs = [(impl, c) for impl in impls for c in cull_opts if impl == "xla" or not c[0]]
+  loops = {"auto": [None], "on": [True], "off": [False], "both": [True, False]}[args.loop]
+  configs = [(impl, c, lp) for impl in impls for c in cull_opts for lp in loops
+             if (impl == "xla" or not c[0]) and (lp is None or (impl == "xla" and not c[0]))]
   if not configs:
-    p.error("--impl pallas needs --cull off or both")
+    p.error("no configuration: --impl pallas and --loop on|off need --cull off or both")
   rows = []
   print(f"device: {jax.devices()[0].device_kind}")
-  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'impl':>8}{'compile s':>11}"
+  print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'impl':>8}{'loop':>6}{'compile s':>11}"
         f"{'frames/s':>12}{'ms/batch':>10}")
-  for barriers, shadows, (impl, (cull, tile, k)), b in itertools.product(barrier_opts, shadow_opts,
-                                                                         configs, args.batch):
+  for barriers, shadows, (impl, (cull, tile, k), lp), b in itertools.product(
+      barrier_opts, shadow_opts, configs, args.batch):
     cull_s = f"{tile}px/k{k}" if cull else "off"
     try:
       r = dict(task=args.task, device=jax.devices()[0].device_kind,
-               **bench(m, camera, b, args.size, shadows, barriers, args.iters, cull, tile, k, impl))
+               **bench(m, camera, b, args.size, shadows, barriers, args.iters, cull, tile, k, impl, lp))
     except Exception as e:  # pylint: disable=broad-except  (a failed config must not lose the rest)
       print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{cull_s:>10}{impl:>8}  "
             f"FAILED: {type(e).__name__}: {str(e)[:300]}", flush=True)
@@ -110,7 +116,7 @@ def main():
       continue
     rows.append(r)
     print(f"{args.task:<18}{b:>7}{str(shadows):>9}{str(barriers):>10}{cull_s:>10}{impl:>8}"
-          f"{r['compile_s']:>11.1f}{r['fps']:>12.1f}{r['ms_per_batch']:>10.2f}", flush=True)
+          f"{str(lp):>6}{r['compile_s']:>11.1f}{r['fps']:>12.1f}{r['ms_per_batch']:>10.2f}", flush=True)
     if args.out:  # after every row: a run cut by a time limit keeps what it measured
       with open(args.out, "w") as f:
         json.dump(rows, f, indent=1)

@@ -255,20 +255,23 @@ CULL_TASKS = ["walker-walk", "ball_in_cup-catch", "quadruped-walk",
 
 
 @pytest.mark.parametrize("task", CULL_TASKS)
-def test_culled_render_equals_unculled(task):
-  """cull=True draws what the reference (cull=False) draws, shadows included, on random states;
-  cull_k=1 makes most frames need several chunks (the while loop) as well."""
+def test_culled_and_looped_renders_equal_the_reference(task):
+  """cull=True and loop=True (the CPU default) draw what the reference (vectorised passes, no
+  culling) draws, shadows included, on random states; cull_k=1 makes most frames need several
+  chunks (the while loop) as well."""
   m, camera = _env_model(task)
   states = reference.random_states(m, 3, seed=7, rollout_steps=5)
   template, stacked = _stacked_data(m, states)
   frames = {}
-  for cull in (False, True):
-    renderer = render.make_renderer(m, camera=camera, height=32, width=32, cull=cull, cull_k=1)
+  for name, kw in {"ref": dict(cull=False, loop=False), "cull": dict(cull=True, cull_k=1),
+                   "loop": dict(cull=False, loop=True)}.items():
+    renderer = render.make_renderer(m, camera=camera, height=32, width=32, **kw)
     fn = jax.jit(jax.vmap(lambda f, r=renderer: r.render(template.replace(**f))))
-    frames[cull] = jax.tree.map(np.asarray, fn(stacked))
-  np.testing.assert_array_equal(frames[True]["segmentation"], frames[False]["segmentation"])
-  diff = np.abs(frames[True]["rgb"].astype(int) - frames[False]["rgb"].astype(int))
-  assert diff.max() <= 1, (task, diff.max(), (diff > 1).sum())
+    frames[name] = jax.tree.map(np.asarray, fn(stacked))
+  for name in ("cull", "loop"):
+    np.testing.assert_array_equal(frames[name]["segmentation"], frames["ref"]["segmentation"])
+    diff = np.abs(frames[name]["rgb"].astype(int) - frames["ref"]["rgb"].astype(int))
+    assert diff.max() <= 1, (task, name, diff.max(), (diff > 1).sum())
 
 
 def _scene_prims(m, camera, data, renderer):

@@ -132,6 +132,44 @@ def occluded(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t, barriers
   return out
 
 
+def _one(x, j):
+  """Primitive j (traced) of x [n, ...], as [1, ...]."""
+  return jax.lax.dynamic_slice_in_dim(x, j, 1)
+
+
+def trace_loop(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=None):
+  """`trace` as a loop over primitives: each iteration tests every ray against one primitive
+  ([P] wide, vectorised over the batch under vmap) and keeps the nearest, first index on ties.
+  XLA:CPU drops optimization barriers before fusing, so in `trace`/`occluded` it fuses the
+  producers of the rays (for shadow rays: the whole hit-point and light chain) into each [P, n]
+  pass and recomputes them per primitive; the loop's carried and invariant operands are
+  materialised once instead (1.3-2.7x faster renders on the 2-core CPU, docs/PERF_NOTES.md)."""
+  best_t = jnp.full(dirs.shape[:1], jnp.inf, dirs.dtype)
+  best_i = jnp.zeros(dirs.shape[:1], jnp.int32)
+  for typ, a, b in sc.slices:
+    def body(j, best, typ=typ):
+      t = _hits(typ, _one(pos, j), _one(mat, j), _one(size, j), origins, dirs)[:, 0]
+      if t_lo is not None:
+        t = jnp.where((t >= t_lo) & (t <= t_hi), t, jnp.inf)
+      closer = t < best[0]
+      return jnp.where(closer, t, best[0]), jnp.where(closer, j, best[1])
+    best_t, best_i = jax.lax.fori_loop(a, b, body, (best_t, best_i))
+  return best_t, best_i
+
+
+def occluded_loop(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t):
+  """`occluded` as a loop over the non-plane primitives (see `trace_loop`)."""
+  out = jnp.zeros(dirs.shape[:1], bool)
+  for typ, a, b in sc.slices:
+    if typ == intersect.PLANE:
+      continue
+    def body(j, out, typ=typ):
+      t = _hits(typ, _one(pos, j), _one(mat, j), _one(size, j), origins, dirs)[:, 0]
+      return out | (t < max_t)
+    out = jax.lax.fori_loop(a, b, body, out)
+  return out
+
+
 @dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity
 class Tiles:
   """Static tiling for culling: th x tw pixel tiles of an height x width image, their view
@@ -259,7 +297,7 @@ def pose(mx, d):
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
                   shadows: bool = True, fusion_barriers: bool = True,
                   cull: Optional[bool] = None, cull_tile: int = 8, cull_k: int = 2,
-                  impl: str = "xla") -> Renderer:
+                  impl: str = "xla", loop: Optional[bool] = None) -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
@@ -269,9 +307,13 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   both on GPU with scripts/bench_render.py --barriers both). cull: test each cull_tile x
   cull_tile tile of pixels only against the primitives whose bounding spheres can reach it, up
   to cull_k per type at a time (`trace_culled`, `occluded_culled`; same output as cull=False,
-  the reference). cull=None picks by measurement: on for XLA:CPU (1.3-1.8x faster, walker), off
-  elsewhere (an H100 ran it 2.6-3.6x slower: the per-tile gathers and overflow loop cost more
-  than the skipped intersections there; docs/PERF_NOTES.md). impl: "xla" (the reference) or
+  the reference). loop: both ray passes as loops over primitives (`trace_loop`,
+  `occluded_loop`). None picks by measurement (docs/PERF_NOTES.md, 2-core CPU, 32 frames,
+  shadows): on XLA:CPU, culling for scenes with tendon segments (ball_in_cup: 342 frames/s
+  culled, 252 looped) and the loop otherwise (quadruped 452 looped, 97 culled, 131 vectorised;
+  walker 746 / 382 / 408); elsewhere neither (an H100 ran culling 2.6-3.6x slower: its per-tile
+  gathers and overflow loop cost more than the skipped intersections; the loop is not measured
+  on GPU). impl: "xla" (the reference) or
   "pallas": the primary and shadow ray passes as one fused kernel each (kernels/raytrace.py:
   Triton on GPU, Pallas' slow interpreter elsewhere, so CPU use is for tests); no culling then.
   All static (fix the program).
@@ -281,8 +323,6 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   if impl == "pallas" and cull:
     raise ValueError("render.make_renderer: cull=True needs impl='xla' (the kernel tests every "
                      "primitive per ray block itself)")
-  if cull is None:
-    cull = impl == "xla" and jax.default_backend() == "cpu"
   if not isinstance(mj_model, mujoco.MjModel):
     raise TypeError(f"render.make_renderer: need a mujoco.MjModel, got {type(mj_model).__name__}")
   if not 0 <= camera < mj_model.ncam:
@@ -293,6 +333,13 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     raise ValueError(f"render.make_renderer: camera {camera} uses sensorsize/intrinsics; only fovy "
                      "cameras are supported")
   sc = scene_lib.make_scene(mj_model)
+  on_cpu = impl == "xla" and jax.default_backend() == "cpu"
+  if cull is None:  # 2-core CPU, B=32, shadows: culling wins only on ball_in_cup's string
+    cull = on_cpu and sc.tendons.num_segments > 0
+  if loop is None:
+    loop = on_cpu and not cull
+  if loop and (cull or impl != "xla"):
+    raise ValueError("render.make_renderer: loop=True needs impl='xla' and cull=False")
   lights = scene_lib.make_lights(mj_model)
   rays_cam = camera_rays(float(mj_model.cam_fovy[camera]), height, width)   # [P, 3]
   znear = float(mj_model.vis.map.znear * mj_model.stat.extent)
@@ -331,6 +378,8 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     if impl == "pallas":
       prims = raytrace.pack(pos, mat, size, cam_pos)
       t_hit, obj = raytrace.nearest_hit(types, prims, dirs, jnp.asarray(t_lo), jnp.asarray(t_hi))
+    elif loop:
+      t_hit, obj = trace_loop(sc, pos, mat, size, cam_pos, dirs, jnp.asarray(t_lo), jnp.asarray(t_hi))
     elif cull:
       t_hit, obj = trace_culled(sc, tiles, pos, mat, size, cam_pos, cam_mat, dirs, t_lo, t_hi,
                                 fusion_barriers)
@@ -366,6 +415,8 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     def shadow(origins, to_light, max_t):
       if impl == "pallas":
         return raytrace.occluded(types, prims, origins, to_light, max_t)
+      if loop:
+        return occluded_loop(sc, pos, mat, size, origins, to_light, max_t)
       if not cull:
         return occluded(sc, pos, mat, size, origins, to_light, max_t, fusion_barriers)
       # shading ignores shadows of sky pixels and of surfaces facing away (n.l <= 0): margin
