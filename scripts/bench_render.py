@@ -94,10 +94,13 @@ def main():
   impls = ["xla", "pallas"] if args.impl == "both" else [args.impl]
   # the kernel has no culling: pallas runs once per (barriers, shadows, batch), with cull off
   loops = {"auto": [None], "on": [True], "off": [False], "both": [True, False]}[args.loop]
-  configs = [(impl, c, lp) for impl in impls for c in cull_opts for lp in loops
-             if (impl == "xla" or not c[0]) and (lp is None or (impl == "xla" and not c[0]))]
+  # xla: every culling option, and with culling off every loop option; pallas: once (its own
+  # passes, no culling, no loop)
+  configs = [("xla", c, lp) for c in cull_opts for lp in (loops if not c[0] else [None])
+             if "xla" in impls]
+  configs += [("pallas", (False, 8, 2), None)] * ("pallas" in impls and args.cull != "on")
   if not configs:
-    p.error("no configuration: --impl pallas and --loop on|off need --cull off or both")
+    p.error("no configuration: --impl pallas needs --cull off or both")
   rows = []
   print(f"device: {jax.devices()[0].device_kind}")
   print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'impl':>8}{'loop':>6}{'compile s':>11}"

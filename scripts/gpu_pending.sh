@@ -14,8 +14,9 @@ exec > >(tee -a "$OUT/pending.log") 2>&1
 #    only). Prediction (docs/PERF_NOTES.md): walker renderer alone at B=8192 >= 2x the XLA
 #    renderer (514k frames/s without shadows, 335k with, H100), and >= 1.5x on the composited
 #    env step. A Triton compile error here is the first thing to fix.
-timeout 150 python3 scripts/bench_render.py --task walker-walk --batch 8192 --shadows both --cull off \
-  --impl both --out "$OUT/render_impl.json"
+#    Also the CPU's per-primitive loop (make_renderer(loop=True)) on the GPU, for completeness.
+timeout 180 python3 scripts/bench_render.py --task walker-walk --batch 8192 --shadows both --cull off \
+  --impl both --loop both --out "$OUT/render_impl.json"
 timeout 200 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
   --shadows 0 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl pallas \
   --out "$OUT/env_pallas.json"
