@@ -303,8 +303,10 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
   one more pixels x primitives pass per such light. fusion_barriers: materialise per-pixel
   intermediates (ray inputs, the hit's pose and looks, normals) so XLA does not recompute them
-  inside every consumer; 2-3x faster on CPU, costs ~50 floats of memory traffic per pixel (measure
-  both on GPU with scripts/bench_render.py --barriers both). cull: test each cull_tile x
+  inside every consumer; measured 2-3x faster on CPU in the first session, though XLA:CPU
+  removes the barriers before fusion (none is left in its optimised HLO), so they cannot stop
+  fusion there (the loop form does); costs ~50 floats of memory traffic per pixel (measure both
+  on GPU with scripts/bench_render.py --barriers both). cull: test each cull_tile x
   cull_tile tile of pixels only against the primitives whose bounding spheres can reach it, up
   to cull_k per type at a time (`trace_culled`, `occluded_culled`; same output as cull=False,
   the reference). loop: both ray passes as loops over primitives (`trace_loop`,
