@@ -143,7 +143,8 @@ def trace_loop(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_
   XLA:CPU drops optimization barriers before fusing, so in `trace`/`occluded` it fuses the
   producers of the rays (for shadow rays: the whole hit-point and light chain) into each [P, n]
   pass and recomputes them per primitive; the loop's carried and invariant operands are
-  materialised once instead (1.3-2.7x faster renders on the 2-core CPU, docs/PERF_NOTES.md)."""
+  materialised once instead (2-core CPU, 32 frames: 1.8-4.7x faster renders with shadows,
+  1.1-1.3x without; docs/PERF_NOTES.md)."""
   best_t = jnp.full(dirs.shape[:1], jnp.inf, dirs.dtype)
   best_i = jnp.zeros(dirs.shape[:1], jnp.int32)
   for typ, a, b in sc.slices:
