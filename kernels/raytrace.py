@@ -20,7 +20,6 @@ from typing import Sequence
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.experimental import pallas as pl
 
 from mjx_infopower.render import intersect
@@ -151,8 +150,3 @@ def occluded(types, prims, origins, dirs, max_t, **kw):
   t, _ = nearest_hit(types, prims, dirs, jnp.zeros_like(max_t), max_t, origins,
                      skip=(intersect.PLANE,), strict_hi=True, **kw)
   return t < max_t
-
-
-def static_types(scene) -> np.ndarray:
-  """The static type of each primitive of a `render.scene.Scene`, in packing order."""
-  return np.asarray(scene.type, np.int32)

@@ -92,7 +92,6 @@ def main():
   cull_opts = [(False, 8, 2)] * (args.cull != "on") + [
       (True, t, k) for t, k in itertools.product(args.cull_tile, args.cull_k)] * (args.cull != "off")
   impls = ["xla", "pallas"] if args.impl == "both" else [args.impl]
-  # the kernel has no culling: pallas runs once per (barriers, shadows, batch), with cull off
   loops = {"auto": [None], "on": [True], "off": [False], "both": [True, False]}[args.loop]
   # xla: every culling option, and with culling off every loop option; pallas: once (its own
   # passes, no culling, no loop)

@@ -13,6 +13,7 @@ from kernels import raytrace
 from mjx_infopower import render
 from mjx_infopower.render import intersect, reference
 from mjx_infopower.render import renderer as renderer_lib
+from mjx_infopower.render import scene as scene_lib
 
 sys.path.insert(0, "scripts")
 from bench_render import posed_batch  # noqa: E402  (random posed states of a task)
@@ -27,12 +28,7 @@ class _Slices:
   """The one field of render.scene.Scene that trace/occluded read."""
 
   def __init__(self, types):
-    runs, start = [], 0
-    for k in range(1, len(types) + 1):
-      if k == len(types) or types[k] != types[start]:
-        runs.append((types[start], start, k))
-        start = k
-    self.slices = tuple(runs)
+    self.slices = tuple(scene_lib.type_runs(types))
 
 
 def _rotations(rng, n):

@@ -137,38 +137,43 @@ def _one(x, j):
   return jax.lax.dynamic_slice_in_dim(x, j, 1)
 
 
+def _fold_primitives(sc: scene_lib.Scene, pos, mat, size, origins, dirs, init, fold, skip=()):
+  """Folds fold(carry, t [P], j) over the primitives j in index order (types in `skip` left
+  out), one `fori_loop` per run of one type: each iteration tests every ray against one
+  primitive ([P] wide, vectorised over the batch under vmap)."""
+  carry = init
+  for typ, a, b in sc.slices:
+    if typ in skip:
+      continue
+    def body(j, carry, typ=typ):
+      t = _hits(typ, _one(pos, j), _one(mat, j), _one(size, j), origins, dirs)[:, 0]
+      return fold(carry, t, j)
+    carry = jax.lax.fori_loop(a, b, body, carry)
+  return carry
+
+
 def trace_loop(sc: scene_lib.Scene, pos, mat, size, origins, dirs, t_lo=None, t_hi=None):
-  """`trace` as a loop over primitives: each iteration tests every ray against one primitive
-  ([P] wide, vectorised over the batch under vmap) and keeps the nearest, first index on ties.
+  """`trace` as a loop over primitives, keeping the nearest hit, first index on ties.
   XLA:CPU drops optimization barriers before fusing, so in `trace`/`occluded` it fuses the
   producers of the rays (for shadow rays: the whole hit-point and light chain) into each [P, n]
   pass and recomputes them per primitive; the loop's carried and invariant operands are
   materialised once instead (2-core CPU, 32 frames: 1.8-4.7x faster renders with shadows,
   1.1-1.3x without; docs/PERF_NOTES.md)."""
-  best_t = jnp.full(dirs.shape[:1], jnp.inf, dirs.dtype)
-  best_i = jnp.zeros(dirs.shape[:1], jnp.int32)
-  for typ, a, b in sc.slices:
-    def body(j, best, typ=typ):
-      t = _hits(typ, _one(pos, j), _one(mat, j), _one(size, j), origins, dirs)[:, 0]
-      if t_lo is not None:
-        t = jnp.where((t >= t_lo) & (t <= t_hi), t, jnp.inf)
-      closer = t < best[0]
-      return jnp.where(closer, t, best[0]), jnp.where(closer, j, best[1])
-    best_t, best_i = jax.lax.fori_loop(a, b, body, (best_t, best_i))
-  return best_t, best_i
+
+  def nearest(best, t, j):
+    if t_lo is not None:
+      t = jnp.where((t >= t_lo) & (t <= t_hi), t, jnp.inf)
+    closer = t < best[0]
+    return jnp.where(closer, t, best[0]), jnp.where(closer, j, best[1])
+
+  init = (jnp.full(dirs.shape[:1], jnp.inf, dirs.dtype), jnp.zeros(dirs.shape[:1], jnp.int32))
+  return _fold_primitives(sc, pos, mat, size, origins, dirs, init, nearest)
 
 
 def occluded_loop(sc: scene_lib.Scene, pos, mat, size, origins, dirs, max_t):
   """`occluded` as a loop over the non-plane primitives (see `trace_loop`)."""
-  out = jnp.zeros(dirs.shape[:1], bool)
-  for typ, a, b in sc.slices:
-    if typ == intersect.PLANE:
-      continue
-    def body(j, out, typ=typ):
-      t = _hits(typ, _one(pos, j), _one(mat, j), _one(size, j), origins, dirs)[:, 0]
-      return out | (t < max_t)
-    out = jax.lax.fori_loop(a, b, body, out)
-  return out
+  return _fold_primitives(sc, pos, mat, size, origins, dirs, jnp.zeros(dirs.shape[:1], bool),
+                          lambda out, t, j: out | (t < max_t), skip=(intersect.PLANE,))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)  # holds arrays: hash and compare by identity

@@ -135,6 +135,16 @@ def _textures(m, tex_ids):
   return out, np.array(shapes, np.int32)
 
 
+def type_runs(types) -> list:
+  """[(mjtGeom, start, stop), ...]: the maximal runs of one type in `types`, in order."""
+  runs, start = [], 0
+  for k in range(1, len(types) + 1):
+    if k == len(types) or types[k] != types[start]:
+      runs.append((int(types[start]), start, k))
+      start = k
+  return runs
+
+
 def make_scene(m: mujoco.MjModel) -> Scene:
   """Collects the visible geoms and sites of `m` and their looks; raises on unsupported types."""
   rows = []  # (type, source, id, size, rgba, matid)
@@ -172,11 +182,7 @@ def make_scene(m: mujoco.MjModel) -> Scene:
   tendons = tendon_lib.make_tendons(m, _VISIBLE_GROUPS)
   n_ten = tendons.num_segments
   types = np.array([r[0] for r in rows] + [tendon_lib.TYPE] * n_ten, np.int32)
-  slices, start = [], 0
-  for k in range(1, n + 1):
-    if k == n or types[k] != types[start]:
-      slices.append((int(types[start]), start, k))
-      start = k
+  slices = type_runs(types[:n])
   if n_ten:
     slices.append((tendon_lib.TYPE, n, n + n_ten))
   mats = [r[5] for r in rows]
