@@ -43,8 +43,9 @@ def parse_args(argv=None):
   p.add_argument("--warp-steps", type=int, default=50, help="agent steps for Playground+Warp (0: skip)")
   p.add_argument("--mujoco-gl", default=os.environ.get("MUJOCO_GL") or ("egl" if shutil.which("nvidia-smi") else "osmesa"))
   p.add_argument("--shadows", type=int, default=1, help="1: renderer shadow rays (default), 0: none")
-  p.add_argument("--render-impl", default="xla", choices=["xla", "pallas"],
-                 help="envs.make(render_impl=...): pallas = fused ray kernels (GPU)")
+  p.add_argument("--render-impl", default="xla", choices=["xla", "pallas", "fused"],
+                 help="envs.make(render_impl=...): pallas = ray kernels, fused = whole-frame "
+                      "kernel (GPU)")
   p.add_argument("--out", default="results.json")
   return p.parse_args(argv)
 

@@ -76,9 +76,11 @@ def main():
   p.add_argument("--cull-tile", type=int, nargs="+", default=[8], help="tile side(s) in pixels")
   p.add_argument("--cull-k", type=int, nargs="+", default=[2],
                  help="candidates per tile, type and chunk")
-  p.add_argument("--impl", choices=["xla", "pallas", "both"], default="xla",
-                 help="make_renderer(impl=...): pallas = the fused ray kernel (kernels/raytrace.py; "
-                      "no culling; on CPU it runs interpreted, i.e. slowly)")
+  p.add_argument("--impl", choices=["xla", "pallas", "fused", "both", "all"], default="xla",
+                 help="make_renderer(impl=...): pallas = the ray kernels (kernels/raytrace.py), "
+                      "fused = the whole-frame kernel (kernels/render_fused.py); no culling with "
+                      "them; on CPU they run interpreted, i.e. slowly. both = xla + pallas, all = "
+                      "all three")
   p.add_argument("--loop", choices=["auto", "on", "off", "both"], default="auto",
                  help="make_renderer(loop=...): ray passes as loops over primitives (auto: on for "
                       "XLA:CPU when not culling); only with --impl xla and culling off")
@@ -91,15 +93,16 @@ def main():
   # culling off has no tile / k; on: every tile x k combination
   cull_opts = [(False, 8, 2)] * (args.cull != "on") + [
       (True, t, k) for t, k in itertools.product(args.cull_tile, args.cull_k)] * (args.cull != "off")
-  impls = ["xla", "pallas"] if args.impl == "both" else [args.impl]
+  impls = {"both": ["xla", "pallas"], "all": ["xla", "pallas", "fused"]}.get(args.impl, [args.impl])
   loops = {"auto": [None], "on": [True], "off": [False], "both": [True, False]}[args.loop]
   # xla: every culling option, and with culling off every loop option; pallas: once (its own
   # passes, no culling, no loop)
   configs = [("xla", c, lp) for c in cull_opts for lp in (loops if not c[0] else [None])
              if "xla" in impls]
-  configs += [("pallas", (False, 8, 2), None)] * ("pallas" in impls and args.cull != "on")
+  configs += [(k, (False, 8, 2), None) for k in ("pallas", "fused")
+              if k in impls and args.cull != "on"]
   if not configs:
-    p.error("no configuration: --impl pallas needs --cull off or both")
+    p.error(f"no configuration: --impl {args.impl} needs --cull off or both")
   rows = []
   print(f"device: {jax.devices()[0].device_kind}")
   print(f"{'task':<18}{'batch':>7}{'shadows':>9}{'barriers':>10}{'cull':>10}{'impl':>8}{'loop':>6}{'compile s':>11}"

@@ -10,20 +10,22 @@ set -u
 source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
-# 1. The fused ray kernel (kernels/raytrace.py, fifth session; lowering to Triton checked on CPU
-#    only). Prediction (docs/PERF_NOTES.md): walker renderer alone at B=8192 >= 2x the XLA
-#    renderer (514k frames/s without shadows, 335k with, H100), and >= 1.5x on the composited
-#    env step. A Triton compile error here is the first thing to fix.
-#    Also the CPU's per-primitive loop (make_renderer(loop=True)) on the GPU, for completeness.
-timeout 180 python3 scripts/bench_render.py --task walker-walk --batch 8192 --shadows both --cull off \
-  --impl both --loop both --out "$OUT/render_impl.json"
-timeout 200 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
-  --shadows 0 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl pallas \
-  --out "$OUT/env_pallas.json"
-# 2. Agent rows not yet taken with patch convs: 8 and 16 seeds (issue 3's 400 seed-updates/s target).
-#    ~60 s compile each on a fresh H100.
-timeout 120 python3 scripts/profile_agent.py --iters 10 --dtypes float32 --seeds 8 --parts update --out "$OUT/prof_nwj_s8.json"
-timeout 120 python3 scripts/profile_agent.py --iters 10 --dtypes float32 --seeds 16 --parts update --out "$OUT/prof_nwj_s16.json"
-# 3. Quadruped contact pruning on GPU (fifth session: printed nothing within 150 s at B=8192; try
-#    a smaller batch first).
-timeout 100 python3 scripts/quadruped_contacts.py bench --batch 1024 --bench-steps 10 --repeats 3
+# 1. The whole-frame kernel (kernels/render_fused.py, sixth session; lowering to Triton checked on
+#    CPU only). First the kernel tests on the GPU: there they compile through Triton and compare
+#    frames with the XLA renderer on the GPU (a failure here is the first thing to fix). Then the
+#    renderer alone, all three impls (H100, sixth session: xla 328k frames/s with shadows, 514k
+#    without; the ray kernels 469k / 509k). Prediction (docs/PERF_NOTES.md): fused >= 4x xla on
+#    walker at B=8192 (>= 1.3M frames/s with shadows), and the composited env step meets issue 2's
+#    targets: walker >= 250k frames/s, cartpole >= 1M.
+JAX_PLATFORMS=cuda timeout 200 python3 -m pytest -q -x tests/test_kernels.py -p no:cacheprovider  # conftest defaults to cpu
+timeout 150 python3 scripts/bench_render.py --task walker-walk --batch 8192 --shadows both --cull off \
+  --impl all --loop off --out "$OUT/render_impl.json"
+timeout 240 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
+  --shadows 1 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused \
+  --out "$OUT/env_fused.json"
+# 2. The xla rows of the same env run, for comparison on the same machine.
+timeout 240 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
+  --shadows 1 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl xla \
+  --out "$OUT/env_xla.json"
+# (quadruped_contacts.py bench printed nothing within 150 s at B=8192 (fifth session) nor at
+#  B=1024 (sixth): left out until it prints per compile phase on the CPU first.)

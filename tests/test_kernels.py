@@ -1,15 +1,17 @@
 """kernels/raytrace.py against its pure-JAX references (render.renderer.trace / occluded), on fresh
-random scenes and rays, and through the whole renderer; plus its lowering to Triton for CUDA,
-checked here on the CPU (jax.export lowers without a GPU; only PTX compilation needs one)."""
+random scenes and rays, and through the whole renderer; kernels/render_fused.py (the whole frame)
+against the XLA renderer on whole frames; plus both kernels' lowering to Triton for CUDA, checked
+here on the CPU (jax.export lowers without a GPU; only PTX compilation needs one)."""
 
 import sys
 
 import jax
+import mujoco
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from kernels import raytrace
+from kernels import raytrace, render_fused
 from mjx_infopower import render
 from mjx_infopower.render import intersect, reference
 from mjx_infopower.render import renderer as renderer_lib
@@ -85,6 +87,19 @@ def test_occluded_matches_reference(seed):
   assert (got == ref).mean() >= 0.998, (got != ref).sum()
 
 
+def test_unrolled_equals_looped():
+  """nearest_loop inlined per primitive (the GPU default) = one loop per run of a type."""
+  pos, mat, size, cam, dirs, t_lo, t_hi, origins, max_t = _scene(3, n_rays=300)
+  prims = raytrace.pack(pos, mat, size, cam)
+  for kw in ({}, {"origins": origins, "skip": (intersect.PLANE,), "strict_hi": True}):
+    lo = t_lo if not kw else jnp.zeros_like(max_t)
+    hi = t_hi if not kw else max_t
+    a = raytrace.nearest_hit(TYPES, prims, dirs, lo, hi, unroll=True, **kw)
+    b = raytrace.nearest_hit(TYPES, prims, dirs, lo, hi, unroll=False, **kw)
+    for x, y in zip(a, b):
+      np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_vmap_over_frames_equals_each_frame():
   pos, mat, size, cam, dirs, t_lo, t_hi, _, _ = _scene(4, n_rays=300)
   cams = jnp.stack([cam, cam + 0.2, cam - 0.3])
@@ -136,19 +151,116 @@ def test_bad_impl_is_refused():
   m = reference.load_model("cartpole-balance")
   with pytest.raises(ValueError, match="impl must be"):
     render.make_renderer(m, impl="cuda")
-  with pytest.raises(ValueError, match="cull=True needs impl='xla'"):
-    render.make_renderer(m, impl="pallas", cull=True)
+  for impl in ("pallas", "fused"):
+    with pytest.raises(ValueError, match="cull=True needs impl='xla'"):
+      render.make_renderer(m, impl=impl, cull=True)
 
 
-def test_env_render_impl_override():
-  """envs.make(render_impl="pallas") builds its renderer on the kernel and traces through it (the
+@pytest.mark.parametrize("impl,kernel", [("pallas", "raytrace_nearest_hit"),
+                                         ("fused", "render_fused")])
+def test_env_render_impl_override(impl, kernel):
+  """envs.make(render_impl=...) builds its renderer on the kernel and traces through it (the
   pixels themselves are compared above, renderer against renderer)."""
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
-  env = envs.make("cartpole-balance", render_impl="pallas")
-  assert env._renderer.impl == "pallas"  # pylint: disable=protected-access
+  env = envs.make("cartpole-balance", render_impl=impl)
+  assert env._renderer.impl == impl  # pylint: disable=protected-access
   jaxpr = str(jax.make_jaxpr(env.reset)(jax.random.PRNGKey(0)))
-  assert "raytrace_nearest_hit" in jaxpr
+  assert kernel in jaxpr
   state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
   assert state.obs.shape == (64, 64, 3) and state.obs.dtype == jnp.uint8, state.obs
   with pytest.raises(ValueError, match="render_impl"):
     envs.make("cartpole-balance", render_impl="triton")
+
+
+# Every primitive type, a checker-textured reflective floor, a spot and a directional light (both
+# casting shadows), specular, emission, and a spatial tendon with a length limit (MuJoCo's limit
+# colour when taut): each branch of render_fused's shading, in few primitives (the interpreter's
+# compile time grows fast with their number: quadruped's 23 take ~3 min and 10 GB here).
+_ALL_FEATURES = """
+<mujoco>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1=".1 .2 .3" rgb2=".3 .4 .5" width="64"
+             height="64" mark="edge" markrgb=".8 .8 .8"/>
+    <material name="grid" texture="grid" texrepeat="2 2" texuniform="true" reflectance=".2"/>
+    <material name="shiny" specular=".8" shininess=".5" rgba=".3 .3 .9 1"/>
+    <material name="glow" emission=".3" rgba=".9 .9 .1 1"/>
+  </asset>
+  <worldbody>
+    <light name="sun" directional="true" pos="0 0 3" dir=".2 .3 -1" castshadow="true"/>
+    <light name="spot" pos="0 -1 3" dir="0 .3 -1" castshadow="true" cutoff="50" exponent="2"
+           attenuation="1 .1 0"/>
+    <geom type="plane" size="2 2 .1" material="grid"/>
+    <camera name="cam" pos="0 -2.2 1.4" xyaxes="1 0 0 0 .55 1"/>
+    <site name="anchor" pos="0 0 1.3" size=".03"/>
+    <body pos="0 0 .6">
+      <freejoint/>
+      <geom type="box" size=".2 .1 .15" rgba=".8 .2 .2 1"/>
+      <geom type="cylinder" size=".08 .2" pos=".35 0 0" rgba=".2 .8 .2 1"/>
+      <geom type="ellipsoid" size=".1 .15 .08" pos="-.35 0 0"/>
+      <geom type="sphere" size=".07" pos="0 0 .25" material="shiny"/>
+      <geom type="capsule" size=".04 .1" pos="0 .25 0" material="glow"/>
+      <site name="hook" pos="0 0 .15" size=".02"/>
+    </body>
+  </worldbody>
+  <tendon>
+    <spatial name="rope" limited="true" range="0 .45" width=".015">
+      <site site="anchor"/><site site="hook"/>
+    </spatial>
+  </tendon>
+</mujoco>
+"""
+
+
+def _frames_agree(m, camera, n=2, seed=5):
+  template, fields = posed_batch(m, n, seed=seed)
+  out = {}
+  for impl in ("xla", "fused"):
+    r = render.make_renderer(m, camera=camera, impl=impl, cull=False)
+    out[impl] = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))(fields)
+  seg_x, seg_f = np.asarray(out["xla"]["segmentation"]), np.asarray(out["fused"]["segmentation"])
+  diff = np.abs(np.asarray(out["xla"]["rgb"], int) - np.asarray(out["fused"]["rgb"], int))
+  return seg_x, seg_f, diff
+
+
+def test_fused_renderer_matches_xla_every_feature():
+  """Whole frames of the all-features model: same segmentation, RGB within 1 (float rounding:
+  the kernel computes the hit point in the primitive's frame, the reference in the world's)."""
+  m = mujoco.MjModel.from_xml_string(_ALL_FEATURES)
+  seg_x, seg_f, diff = _frames_agree(m, camera=0)
+  ids = set(np.unique(seg_x).tolist())
+  assert len(ids) >= 7, ids          # floor, the five shapes, a site or the tendon, sky
+  assert (seg_x != seg_f).mean() <= 1e-3, (seg_x != seg_f).mean()
+  assert (diff > 1).mean() <= 1e-3, (diff > 1).mean()
+  assert diff.mean() < 0.05, diff.mean()
+
+
+def test_fused_renderer_matches_xla_walker():
+  """A task's frames (the DMC floor and skybox, the model's spot light, shadows on)."""
+  m = reference.load_model("walker-walk")
+  seg_x, seg_f, diff = _frames_agree(m, camera=reference.TASK_CAMERAS["walker"])
+  assert len(np.unique(seg_x)) >= 4, np.unique(seg_x)
+  assert (seg_x != seg_f).mean() <= 1e-3
+  assert (diff > 1).mean() <= 1e-3, (diff > 1).mean()
+
+
+@pytest.mark.parametrize("unroll", [True, False])
+def test_fused_lowers_to_triton_for_cuda(unroll):
+  """The vmapped whole-frame kernel (every op: gathers, asin, pow, the shadow loop) lowers
+  through Pallas' Triton backend; the static arrays stay unbatched (no per-frame broadcast)."""
+  pytest.importorskip("jax._src.pallas.triton.pallas_call_registration")
+  m = mujoco.MjModel.from_xml_string(_ALL_FEATURES)
+  sc, lights = scene_lib.make_scene(m), scene_lib.make_lights(m)
+  rays = renderer_lib.camera_rays(45.0, 64, 64)
+  st = render_fused.make_static(sc, lights, rays, np.full(4096, 0.01, np.float32),
+                                np.full(4096, 50.0, np.float32), shadows=True, pixel_angle=0.01)
+  n = len(sc.type)
+  prims = jnp.zeros((3, (n + 1) * raytrace.STRIDE))
+  light_xform = jnp.zeros((3, lights.mode.shape[0], 6))
+  fn = jax.vmap(lambda p, lx: render_fused.render(st, p, lx, interpret=False, unroll=unroll))
+  check = jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")
+  exported = jax.export.export(jax.jit(fn), platforms=["cuda"], disabled_checks=[check])(
+      prims, light_xform)
+  text = exported.mlir_module()
+  assert text.count("xla.gpu.triton") == 1, text.count("xla.gpu.triton")
+  assert "grid_x = 16 : i32, grid_y = 3 : i32" in text   # 4096 pixels / 256 per block, 3 frames
+  assert "tensor<3x" + str(st.textures.size) not in text  # textures passed once, not per frame

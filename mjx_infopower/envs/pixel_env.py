@@ -52,7 +52,7 @@ class EnvConfig:
   grayscale: bool = False          # grey distractor videos (Kinetics setting, Table 2)
   shadows: bool = True             # renderer shadow rays (as MuJoCo draws them); False is ~1.6x
                                    # faster to render on an H100 (BENCHMARKS.md)
-  render_impl: str = "xla"         # "xla" | "pallas": the renderer's ray passes as fused kernels
+  render_impl: str = "xla"         # render.IMPLS: "xla"; "pallas" (ray passes as kernels); "fused" (whole frame)
                                    # (kernels/raytrace.py; for GPU: interpreted, slow, on CPU)
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
@@ -73,8 +73,8 @@ class EnvConfig:
       raise ValueError(f"distractor must be one of {DISTRACTORS}, got {self.distractor!r}")
     if self.level not in (1, 2, 3):
       raise ValueError(f"level must be 1, 2 or 3, got {self.level!r}")
-    if self.render_impl not in ("xla", "pallas"):
-      raise ValueError(f"render_impl must be 'xla' or 'pallas', got {self.render_impl!r}")
+    if self.render_impl not in render_lib.IMPLS:
+      raise ValueError(f"render_impl must be one of {render_lib.IMPLS}, got {self.render_impl!r}")
     if self.contacts not in ("pruned", "full"):
       raise ValueError(f"contacts must be 'pruned' or 'full', got {self.contacts!r}")
 

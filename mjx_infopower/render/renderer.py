@@ -42,6 +42,9 @@ class Renderer:
   impl: str = "xla"
 
 
+IMPLS = ("xla", "pallas", "fused")
+
+
 def camera_rays(fovy_deg: float, height: int, width: int) -> np.ndarray:
   """Unit ray directions [H*W, 3] in the camera frame (looks along -z, y up, row 0 at the top)."""
   half_h = np.tan(np.deg2rad(fovy_deg) / 2.0)
@@ -321,16 +324,17 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   culled, 252 looped) and the loop otherwise (quadruped 452 looped, 97 culled, 131 vectorised;
   walker 746 / 382 / 408); elsewhere neither (an H100 ran culling 2.6-3.6x slower: its per-tile
   gathers and overflow loop cost more than the skipped intersections; the loop is not measured
-  on GPU). impl: "xla" (the reference) or
-  "pallas": the primary and shadow ray passes as one fused kernel each (kernels/raytrace.py:
-  Triton on GPU, Pallas' slow interpreter elsewhere, so CPU use is for tests); no culling then.
+  on GPU). impl: "xla" (the reference); "pallas": the primary and shadow ray passes as one
+  kernel each (kernels/raytrace.py); "fused": the whole frame, shading included, as one kernel
+  (kernels/render_fused.py). Both kernels are Triton on GPU and Pallas' slow interpreter
+  elsewhere (CPU use is for tests); no culling with them.
   All static (fix the program).
   """
-  if impl not in ("xla", "pallas"):
-    raise ValueError(f"render.make_renderer: impl must be 'xla' or 'pallas', got {impl!r}")
-  if impl == "pallas" and cull:
-    raise ValueError("render.make_renderer: cull=True needs impl='xla' (the kernel tests every "
-                     "primitive per ray block itself)")
+  if impl not in IMPLS:
+    raise ValueError(f"render.make_renderer: impl must be one of {IMPLS}, got {impl!r}")
+  if impl != "xla" and cull:
+    raise ValueError(f"render.make_renderer: cull=True needs impl='xla' (the {impl} kernel tests "
+                     "every primitive per ray block itself)")
   if not isinstance(mj_model, mujoco.MjModel):
     raise TypeError(f"render.make_renderer: need a mujoco.MjModel, got {type(mj_model).__name__}")
   if not 0 <= camera < mj_model.ncam:
@@ -368,6 +372,10 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   if impl == "pallas":
     from kernels import raytrace  # pylint: disable=g-import-not-at-top  (imports render)
     types = tuple(int(t) for t in sc.type)
+  if impl == "fused":
+    from kernels import raytrace, render_fused  # pylint: disable=g-import-not-at-top
+    fused = render_fused.make_static(sc, lights, rays_cam, t_lo, t_hi, shadows=shadows,
+                                     pixel_angle=pixel_angle)
 
   def render(data):
     pos = jnp.concatenate([data.geom_xpos, data.site_xpos], axis=0)[gather]     # [n_rigid, 3]
@@ -382,6 +390,16 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     assert pos.shape == (N, 3) and mat.shape == (N, 3, 3), (pos.shape, mat.shape, N)
     cam_pos = data.cam_xpos[camera]
     cam_mat = data.cam_xmat[camera].reshape(3, 3)
+    if impl == "fused":
+      flags = jnp.concatenate([jnp.zeros(sc.n_rigid), taut]) if has_tendons else None
+      prims = raytrace.pack(pos, mat, size, cam_pos, cam_mat, flags)
+      if lights.mode.shape[0]:
+        light_xform = jnp.concatenate(shading.light_poses(lights, data), axis=1)    # [L, 6]
+      else:
+        light_xform = jnp.zeros((0, 6), jnp.float32)
+      color, seg = render_fused.render(fused, prims, light_xform)
+      rgb = jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+      return {"rgb": rgb.reshape(height, width, 3), "segmentation": seg.reshape(height, width)}
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
     if impl == "pallas":
       prims = raytrace.pack(pos, mat, size, cam_pos)
