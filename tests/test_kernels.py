@@ -211,11 +211,11 @@ _ALL_FEATURES = """
 """
 
 
-def _frames_agree(m, camera, n=2, seed=5):
+def _frames_agree(m, camera, n=2, seed=5, **kw):
   template, fields = posed_batch(m, n, seed=seed)
   out = {}
   for impl in ("xla", "fused"):
-    r = render.make_renderer(m, camera=camera, impl=impl, cull=False)
+    r = render.make_renderer(m, camera=camera, impl=impl, cull=False, **kw)
     out[impl] = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))(fields)
   seg_x, seg_f = np.asarray(out["xla"]["segmentation"]), np.asarray(out["fused"]["segmentation"])
   diff = np.abs(np.asarray(out["xla"]["rgb"], int) - np.asarray(out["fused"]["rgb"], int))
@@ -234,10 +234,12 @@ def test_fused_renderer_matches_xla_every_feature():
   assert diff.mean() < 0.05, diff.mean()
 
 
-def test_fused_renderer_matches_xla_walker():
-  """A task's frames (the DMC floor and skybox, the model's spot light, shadows on)."""
+@pytest.mark.parametrize("kw", [{}, {"shadows": False, "height": 40, "width": 48}])
+def test_fused_renderer_matches_xla_walker(kw):
+  """A task's frames (the DMC floor and skybox, the model's spot light; shadows on, or off at a
+  size whose pixel count is no multiple of the kernel's block)."""
   m = reference.load_model("walker-walk")
-  seg_x, seg_f, diff = _frames_agree(m, camera=reference.TASK_CAMERAS["walker"])
+  seg_x, seg_f, diff = _frames_agree(m, camera=reference.TASK_CAMERAS["walker"], **kw)
   assert len(np.unique(seg_x)) >= 4, np.unique(seg_x)
   assert (seg_x != seg_f).mean() <= 1e-3
   assert (diff > 1).mean() <= 1e-3, (diff > 1).mean()
