@@ -10,16 +10,14 @@ set -u
 source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
-# 1. The whole-frame kernel (kernels/render_fused.py, sixth session; lowering to Triton checked on
-#    CPU only). First the kernel tests on the GPU: there they compile through Triton and compare
-#    frames with the XLA renderer on the GPU (a failure here is the first thing to fix). Then the
-#    renderer alone, all three impls (H100, sixth session: xla 328k frames/s with shadows, 514k
-#    without; the ray kernels 469k / 509k). Prediction (docs/PERF_NOTES.md): fused >= 4x xla on
-#    walker at B=8192 (>= 1.3M frames/s with shadows), and the composited env step meets issue 2's
-#    targets: walker >= 250k frames/s, cartpole >= 1M.
-JAX_PLATFORMS=cuda timeout 200 python3 -m pytest -q -x tests/test_kernels.py -p no:cacheprovider  # conftest defaults to cpu
-timeout 150 python3 scripts/bench_render.py --task walker-walk --batch 8192 --shadows both --cull off \
-  --impl all --loop off --out "$OUT/render_impl.json"
+# 1. The whole-frame kernel (kernels/render_fused.py). Sixth session, H100: renderer alone 2.09M
+#    frames/s with shadows (6.4x xla), 2.94M without; segmentation equal to the GPU's XLA renderer,
+#    but 0.24% of RGB values off by > 1 (the test allows 0.1%). First find which side moved (the
+#    XLA renderer on the host CPU is the reference the CPU tests trust), then the kernel tests,
+#    then the env rows: prediction walker >= 250k composited frames/s, cartpole >= 1M.
+timeout 120 python3 scripts/check_render_impls.py --task walker-walk --frames 4 --out "$OUT/check_walker.json"
+timeout 120 python3 scripts/check_render_impls.py --task cartpole-balance --frames 4 --out "$OUT/check_cartpole.json"
+JAX_PLATFORMS=cuda timeout 200 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line  # conftest defaults to cpu
 timeout 240 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
   --shadows 1 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused \
   --out "$OUT/env_fused.json"

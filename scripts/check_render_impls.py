@@ -1,0 +1,73 @@
+"""Which renderer is off, and by how much: frames of random states rendered by every impl on the
+accelerator and by the XLA renderer on the host CPU (the reference CPU tests trust), compared
+pairwise (segmentation mismatch, fraction of RGB values off by more than 1, largest difference).
+
+    python scripts/check_render_impls.py --task walker-walk --frames 4 [--shadows 0]
+
+Written after the sixth session's H100 call: there the whole-frame kernel matched the GPU's XLA
+renderer's segmentation exactly but 0.24% of RGB values differed by more than 1 (the CPU test
+allows 0.1%). Candidates: Triton's approximate f32 division in the kernel, or TF32 in the XLA
+renderer's ray-direction einsum on the GPU. The CPU column tells which side moved.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bench_render import posed_batch  # noqa: E402
+from mjx_infopower import render  # noqa: E402
+from mjx_infopower.render import reference  # noqa: E402
+
+
+def main():
+  p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  p.add_argument("--task", default="walker-walk")
+  p.add_argument("--frames", type=int, default=4)
+  p.add_argument("--shadows", type=int, default=1)
+  p.add_argument("--impls", default="xla,pallas,fused")
+  p.add_argument("--out", default=None)
+  args = p.parse_args()
+  m = reference.load_model(args.task)
+  camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
+  template, fields = posed_batch(m, args.frames, seed=11)
+  cpu = jax.devices("cpu")[0]
+  accel = jax.devices()[0]
+  frames = {}
+  for impl in args.impls.split(","):
+    r = render.make_renderer(m, camera=camera, impl=impl, cull=False, shadows=bool(args.shadows))
+    fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
+    frames[f"{impl}@{accel.platform}"] = jax.device_get(fn(fields))
+  if accel.platform != "cpu":   # the reference on the host
+    r = render.make_renderer(m, camera=camera, impl="xla", cull=False, shadows=bool(args.shadows),
+                             loop=False)
+    with jax.default_device(cpu):
+      f_cpu = jax.device_put(fields, cpu)
+      t_cpu = jax.device_put(template, cpu)
+      fn = jax.jit(jax.vmap(lambda f: r.render(t_cpu.replace(**f))))
+      frames["xla@cpu"] = jax.device_get(fn(f_cpu))
+  names = list(frames)
+  rows = []
+  print(f"{args.task}, {args.frames} frames, shadows {bool(args.shadows)}, accelerator {accel.device_kind}")
+  print(f"{'a':<14}{'b':<14}{'seg mismatch':>14}{'rgb off >1':>12}{'max':>6}{'mean':>9}")
+  for i, a in enumerate(names):
+    for b in names[i + 1:]:
+      seg = float(np.mean(frames[a]["segmentation"] != frames[b]["segmentation"]))
+      d = np.abs(frames[a]["rgb"].astype(int) - frames[b]["rgb"].astype(int))
+      row = {"a": a, "b": b, "seg_mismatch": seg, "rgb_off_gt1": float(np.mean(d > 1)),
+             "rgb_max": int(d.max()), "rgb_mean": float(d.mean())}
+      rows.append(row)
+      print(f"{a:<14}{b:<14}{seg:>14.5f}{row['rgb_off_gt1']:>12.5f}{row['rgb_max']:>6}"
+            f"{row['rgb_mean']:>9.4f}")
+  if args.out:
+    with open(args.out, "w") as f:
+      json.dump({"task": args.task, "device": accel.device_kind, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+  main()
