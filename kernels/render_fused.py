@@ -37,10 +37,6 @@ _NCOL = 18  # scene.attribute_table's columns
 _COL = {k: sl.start for k, sl in scene_lib.COLUMNS.items()}
 
 
-def _dot(a: Vec3, b: Vec3):
-  return a.c[0] * b.c[0] + a.c[1] * b.c[1] + a.c[2] * b.c[2]
-
-
 def _unit(x, y, z):
   inv = 1.0 / jnp.maximum(jnp.sqrt(x * x + y * y + z * z), 1e-12)
   return x * inv, y * inv, z * inv
@@ -96,8 +92,7 @@ class Static:
 
 def make_static(sc: scene_lib.Scene, lights: scene_lib.Lights, rays_cam, t_lo, t_hi, *,
                 shadows: bool, pixel_angle: float) -> Static:
-  k, th, tw, _ = sc.textures.shape
-  del k
+  _, th, tw, _ = sc.textures.shape
   return Static(
       types=tuple(int(t) for t in sc.type), lights=lights, shadows=bool(shadows),
       pixel_angle=float(pixel_angle), textured=bool(np.any(sc.tex_id >= 0)), tex_hw=(th, tw),
@@ -135,7 +130,7 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
   t_hit = jnp.where(hit, t_hit, 0.0)
   p_loc = Vec3(*surf[:3])
   normal = Vec3(*surf[3:])
-  n_dot_d = _dot(normal, d)
+  n_dot_d = intersect.dot3(normal, d)
   flip = jnp.where(n_dot_d > 0.0, -1.0, 1.0)
   normal = Vec3(*(flip * c for c in normal.c))
   point = Vec3(*(o.c[i] + t_hit * d.c[i] for i in range(3)))
@@ -169,7 +164,7 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
   # shading.shade: headlight, then each model light (static loop), shadows by occlusion rays
   spec, expo, emis = col("specular"), 128.0 * col("shininess"), col("emission")
   to_eye = Vec3(*(-c for c in d.c))
-  ndl = jnp.maximum(_dot(normal, to_eye), 0.0)
+  ndl = jnp.maximum(intersect.dot3(normal, to_eye), 0.0)
   head_spec = spec * ndl ** expo
   color = [base[k] * (emis + float(L.head_ambient[k]) + float(L.head_diffuse[k]) * ndl)
            + float(L.head_specular[k]) * head_spec for k in range(3)]
@@ -190,7 +185,7 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
                        jnp.maximum(cos_a, 0.0) ** float(L.exponent[k]), 0.0)
       att = [float(a) for a in L.attenuation[k]]
       factor = spot / (att[0] + att[1] * dist + att[2] * dist * dist)
-    ndl = jnp.maximum(_dot(normal, to_l), 0.0)
+    ndl = jnp.maximum(intersect.dot3(normal, to_l), 0.0)
     hx, hy, hz = (to_l.c[i] + to_eye.c[i] for i in range(3))
     inv = 1.0 / jnp.maximum(jnp.sqrt(hx * hx + hy * hy + hz * hz), 1e-9)
     ndh = jnp.maximum((normal.c[0] * hx + normal.c[1] * hy + normal.c[2] * hz) * inv, 0.0)

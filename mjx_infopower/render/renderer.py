@@ -377,6 +377,11 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     fused = render_fused.make_static(sc, lights, rays_cam, t_lo, t_hi, shadows=shadows,
                                      pixel_angle=pixel_angle)
 
+  def frame(color, seg):
+    """Colours [P, 3] in [0, 1] (clipped) and labels [P] as the renderer's output images."""
+    rgb = jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8)
+    return {"rgb": rgb.reshape(height, width, 3), "segmentation": seg.reshape(height, width)}
+
   def render(data):
     pos = jnp.concatenate([data.geom_xpos, data.site_xpos], axis=0)[gather]     # [n_rigid, 3]
     mat = jnp.concatenate([data.geom_xmat, data.site_xmat], axis=0)[gather]
@@ -397,9 +402,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
         light_xform = jnp.concatenate(shading.light_poses(lights, data), axis=1)    # [L, 6]
       else:
         light_xform = jnp.zeros((0, 6), jnp.float32)
-      color, seg = render_fused.render(fused, prims, light_xform)
-      rgb = jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8)
-      return {"rgb": rgb.reshape(height, width, 3), "segmentation": seg.reshape(height, width)}
+      return frame(*render_fused.render(fused, prims, light_xform))
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
     if impl == "pallas":
       prims = raytrace.pack(pos, mat, size, cam_pos)
@@ -453,9 +456,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     color = shading.shade(lights, data, attr, base, normal, point, dirs,
                           shadow if shadows else None)
     color = jnp.where(hit[:, None], color, shading.sky(sc, dirs))
-    rgb = jnp.round(jnp.clip(color, 0.0, 1.0) * 255.0).astype(jnp.uint8)
-    seg = jnp.where(hit, attr["seg_id"][:, 0].astype(jnp.int32), -1)
-    return {"rgb": rgb.reshape(height, width, 3), "segmentation": seg.reshape(height, width)}
+    return frame(color, jnp.where(hit, attr["seg_id"][:, 0].astype(jnp.int32), -1))
 
   return Renderer(render=render, camera=int(camera), height=int(height), width=int(width),
                   floor_geom_ids=sc.floor_geom_ids, scene=sc, lights=lights, impl=impl)
