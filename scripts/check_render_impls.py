@@ -43,6 +43,10 @@ def main():
     r = render.make_renderer(m, camera=camera, impl=impl, cull=False, shadows=bool(args.shadows))
     fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
     frames[f"{impl}@{accel.platform}"] = jax.device_get(fn(fields))
+    if impl == "xla" and accel.platform != "cpu":   # the same without TF32 in its matmuls
+      with jax.default_matmul_precision("float32"):
+        fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
+        frames[f"xla-f32@{accel.platform}"] = jax.device_get(fn(fields))
   if accel.platform != "cpu":   # the reference on the host
     r = render.make_renderer(m, camera=camera, impl="xla", cull=False, shadows=bool(args.shadows),
                              loop=False)

@@ -10,20 +10,15 @@ set -u
 source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
-# 1. The whole-frame kernel (kernels/render_fused.py). Sixth session, H100: renderer alone 2.09M
-#    frames/s with shadows (6.4x xla), 2.94M without; segmentation equal to the GPU's XLA renderer,
-#    but 0.24% of RGB values off by > 1 (the test allows 0.1%). First find which side moved (the
-#    XLA renderer on the host CPU is the reference the CPU tests trust), then the kernel tests,
-#    then the env rows: prediction walker >= 250k composited frames/s, cartpole >= 1M.
-timeout 120 python3 scripts/check_render_impls.py --task walker-walk --frames 4 --out "$OUT/check_walker.json"
-timeout 120 python3 scripts/check_render_impls.py --task cartpole-balance --frames 4 --out "$OUT/check_cartpole.json"
-JAX_PLATFORMS=cuda timeout 200 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line  # conftest defaults to cpu
-timeout 240 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
+# 1. The whole-frame kernel (kernels/render_fused.py), the GPU default since the seventh session
+#    (render_impl="auto"). Seventh session, H200: walker composited 284,733 frames/s (xla 155,456);
+#    after the TF32 fix every renderer agrees with the host CPU's XLA renderer (seg equal, RGB
+#    within 1). Owed: the kernel tests on the GPU, cartpole composited (prediction ~1.4M), and the
+#    training program with the kernel (train/return must look like the xla runs').
+JAX_PLATFORMS=cuda timeout 250 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line  # conftest defaults to cpu
+timeout 200 python3 scripts/bench_env.py --tasks cartpole-balance_sparse --batch-sizes 8192 \
   --shadows 1 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused \
-  --out "$OUT/env_fused.json"
-# 2. The xla rows of the same env run, for comparison on the same machine.
-timeout 240 python3 scripts/bench_env.py --tasks walker-walk,cartpole-balance_sparse --batch-sizes 8192 \
-  --shadows 1 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl xla \
-  --out "$OUT/env_xla.json"
+  --out "$OUT/env_cartpole_fused.json"
+timeout 120 python3 scripts/check_render_impls.py --task cartpole-balance --frames 4 --out "$OUT/check_cartpole.json"
 # (quadruped_contacts.py bench printed nothing within 150 s at B=8192 (fifth session) nor at
 #  B=1024 (sixth): left out until it prints per compile phase on the CPU first.)

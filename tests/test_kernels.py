@@ -266,3 +266,43 @@ def test_fused_lowers_to_triton_for_cuda(unroll):
   assert text.count("xla.gpu.triton") == 1, text.count("xla.gpu.triton")
   assert "grid_x = 16 : i32, grid_y = 3 : i32" in text   # 4096 pixels / 256 per block, 3 frames
   assert "tensor<3x" + str(st.textures.size) not in text  # textures passed once, not per frame
+
+
+def test_auto_impl_is_fused_on_gpu_only(monkeypatch):
+  """impl="auto" (the default of make_renderer and envs.make): the XLA renderer here on the CPU,
+  the whole-frame kernel on a GPU, the XLA renderer whenever culling or loops are asked for."""
+  from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  m = reference.load_model("cartpole-balance")
+  assert render.make_renderer(m).impl == "xla"
+  assert envs.make("cartpole-balance")._renderer.impl == "xla"  # pylint: disable=protected-access
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  assert render.resolve_impl("auto") == "fused"
+  assert render.resolve_impl("auto", cull=True) == "xla"
+  assert render.resolve_impl("auto", loop=True) == "xla"
+  assert render.resolve_impl("pallas") == "pallas"
+  assert render.make_renderer(m).impl == "fused"
+  assert envs.make("cartpole-balance")._renderer.impl == "fused"  # pylint: disable=protected-access
+
+
+def test_fused_env_step_nested_vmap_lowers_for_cuda(monkeypatch):
+  """The training program's shape of use: the default env (render_impl="auto" as on a GPU) step,
+  physics + kernel render + compositing, vmapped over seeds and envs, lowers for CUDA with one
+  Triton kernel and a 2-level batch grid."""
+  pytest.importorskip("jax._src.pallas.triton.pallas_call_registration")
+  from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")   # traced as on a GPU: no interpreter
+  env = envs.make("cartpole-balance", distractor="procedural")
+  assert env._renderer.impl == "fused"  # pylint: disable=protected-access
+  seeds, per_seed = 2, 3
+  keys = jax.random.split(jax.random.PRNGKey(0), seeds * per_seed).reshape(seeds, per_seed, -1)
+  state = jax.eval_shape(jax.vmap(jax.vmap(env.reset)), keys)
+  action = jax.ShapeDtypeStruct((seeds, per_seed, env.action_size), jnp.float32)
+  check = jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")
+  exported = jax.export.export(jax.jit(jax.vmap(jax.vmap(env.step))), platforms=["cuda"],
+                               disabled_checks=[check])(state, action)
+  text = exported.mlir_module()
+  assert text.count("xla.gpu.triton") == 1, text.count("xla.gpu.triton")
+  assert "grid_y = 3 : i32, grid_z = 2 : i32" in text or "grid_y = 6 : i32" in text, (
+      [ln for ln in text.splitlines() if "grid_x" in ln][:2])
+  out = exported.out_avals
+  assert any(a.shape == (seeds, per_seed, 64, 64, 3) and a.dtype == jnp.uint8 for a in out), out

@@ -356,3 +356,40 @@ def _quat_mat(q):
   out = np.zeros(9)
   mujoco.mju_quat2Mat(out, q)
   return out.reshape(3, 3)
+
+
+def _dot_precisions(jaxpr):
+  """The precision of every dot_general in a jaxpr, sub-jaxprs (loops, conds, pjit) included."""
+  out = []
+  for eqn in jaxpr.eqns:
+    if eqn.primitive.name == "dot_general":
+      out.append(eqn.params["precision"])
+    todo = list(eqn.params.values())
+    while todo:
+      v = todo.pop()
+      if isinstance(v, (tuple, list)):
+        todo += list(v)
+      elif hasattr(v, "eqns"):
+        out += _dot_precisions(v)
+      elif hasattr(getattr(v, "jaxpr", None), "eqns"):
+        out += _dot_precisions(v.jaxpr)
+  return out
+
+
+@pytest.mark.parametrize("task,kw", [("walker-walk", {"loop": False, "cull": False}),
+                                     ("walker-walk", {"loop": True}),
+                                     ("ball_in_cup-catch", {"cull": True})])
+def test_renderer_matmuls_ask_for_full_f32(task, kw):
+  """Every matmul of the XLA renderer asks for HIGHEST precision: a GPU otherwise runs them in
+  TF32 (10-bit mantissa), which moved 0.26% of walker's RGB values by > 1 on an H100 (seventh
+  session, scripts/check_render_impls.py). Checked in the traced program, so it holds here too."""
+  m = reference.load_model(task)
+  mx = mjx.put_model(m, impl="jax")
+  r = render.make_renderer(m, camera=reference.TASK_CAMERAS[task.split("-")[0]], impl="xla", **kw)
+  posed = render.pose(mx, mjx.make_data(mx))        # MJX's own kinematics stay out of the trace
+  jaxpr = jax.make_jaxpr(r.render)(posed).jaxpr
+  precisions = _dot_precisions(jaxpr)
+  assert precisions, "no matmul traced: the check would pass vacuously"
+  hi = jax.lax.Precision.HIGHEST
+  low = [p for p in precisions if p is None or any(q != hi for q in (p if isinstance(p, tuple) else (p,)))]
+  assert not low, low

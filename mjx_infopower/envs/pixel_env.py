@@ -52,7 +52,8 @@ class EnvConfig:
   grayscale: bool = False          # grey distractor videos (Kinetics setting, Table 2)
   shadows: bool = True             # renderer shadow rays (as MuJoCo draws them); False is ~1.6x
                                    # faster to render on an H100 (BENCHMARKS.md)
-  render_impl: str = "xla"         # render.IMPLS: "xla"; "pallas" (ray passes as kernels); "fused" (whole frame)
+  render_impl: str = "auto"        # render.IMPLS: "auto" ("fused" on GPU, "xla" elsewhere); "xla";
+                                   # "pallas" (ray passes as kernels); "fused" (whole frame)
                                    # (kernels/raytrace.py, render_fused.py; for GPU: interpreted, slow, on CPU)
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split

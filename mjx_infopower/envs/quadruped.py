@@ -165,8 +165,9 @@ def lowest_point_fn(mj_model: mujoco.MjModel):
 
   def lowest(quat: jax.Array) -> jax.Array:
     rot = _quat_to_mat(quat)                      # root -> world
-    world_mat = jnp.einsum("ij,gjk->gik", rot, mat)  # [G, 3, 3]
-    centre_z = (pos @ rot.T)[:, 2]                # [G]
+    hi = jax.lax.Precision.HIGHEST                # no TF32 on GPU (renderer.py, ray directions)
+    world_mat = jnp.einsum("ij,gjk->gik", rot, mat, precision=hi)  # [G, 3, 3]
+    centre_z = jnp.matmul(pos, rot.T, precision=hi)[:, 2]          # [G]
     zrow = world_mat[:, 2, :]                     # world z of each local axis, [G, 3]
     axial = jnp.abs(zrow[:, 2])
     radial = jnp.sqrt(jnp.clip(1.0 - axial**2, 0.0, 1.0))

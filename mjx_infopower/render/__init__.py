@@ -4,4 +4,4 @@
     out = renderer.render(data)   # {"rgb": uint8[H,W,3], "segmentation": int32[H,W]}
 """
 
-from mjx_infopower.render.renderer import IMPLS, Renderer, camera_rays, make_renderer, pose  # noqa: F401
+from mjx_infopower.render.renderer import IMPLS, Renderer, camera_rays, make_renderer, pose, resolve_impl  # noqa: F401

@@ -12,6 +12,7 @@ Everything here is cheap: [T, n] tests, T tiles, n primitives.
 """
 
 import numpy as np
+import jax
 import jax.numpy as jnp
 
 from mjx_infopower.render import intersect
@@ -87,7 +88,7 @@ def view_mask(planes, cam_pos, cam_mat, centres, radius):
   rel = centres - cam_pos
   c_cam = jnp.stack([dot3(rel, cam_mat[:, i]) for i in range(3)], -1)        # R^T (c - p), [n,3]
   r = _padded(radius, jnp.sqrt(dot3(c_cam, c_cam)))
-  dist = jnp.einsum("tkj,nj->tkn", planes, c_cam)                            # [T, 4, n]
+  dist = jnp.einsum("tkj,nj->tkn", planes, c_cam, precision=jax.lax.Precision.HIGHEST)  # [T,4,n]
   return jnp.all(dist >= -r[None, None, :], axis=1)
 
 

@@ -42,7 +42,17 @@ class Renderer:
   impl: str = "xla"
 
 
-IMPLS = ("xla", "pallas", "fused")
+IMPLS = ("auto", "xla", "pallas", "fused")
+
+
+def resolve_impl(impl: str, cull: Optional[bool] = None, loop: Optional[bool] = None) -> str:
+  """The implementation "auto" stands for: the whole-frame kernel on a GPU (walker-walk, B=8192,
+  shadows: 6.4x the XLA renderer alone on an H100, env step composited 1.83x on an H200;
+  BENCHMARKS.md), the XLA renderer elsewhere (Pallas only interprets on CPU, for tests) or when
+  culling or the looped passes, which only the XLA renderer has, are asked for."""
+  if impl != "auto":
+    return impl
+  return "fused" if jax.default_backend() == "gpu" and not cull and not loop else "xla"
 
 
 def camera_rays(fovy_deg: float, height: int, width: int) -> np.ndarray:
@@ -73,7 +83,7 @@ def _local_rays(m, p, origins, dirs):
   """Ray origins and directions in the frames of primitives m [n,3,3], p [n,3]: [1 or P, n, 3],
   [P, n, 3]."""
   if origins.ndim == 1:
-    o_loc = jnp.einsum("nji,nj->ni", m, origins[None] - p)[None]
+    o_loc = jnp.einsum("nji,nj->ni", m, origins[None] - p, precision=jax.lax.Precision.HIGHEST)[None]
   else:
     rel = origins[:, None] - p[None]                                   # [P, n, 3]
     o_loc = jnp.stack([sum(rel[..., j] * m[None, :, j, i] for j in range(3)) for i in range(3)], -1)
@@ -306,7 +316,7 @@ def pose(mx, d):
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
                   shadows: bool = True, fusion_barriers: bool = True,
                   cull: Optional[bool] = None, cull_tile: int = 8, cull_k: int = 2,
-                  impl: str = "xla", loop: Optional[bool] = None) -> Renderer:
+                  impl: str = "auto", loop: Optional[bool] = None) -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
@@ -324,7 +334,8 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   culled, 252 looped) and the loop otherwise (quadruped 452 looped, 97 culled, 131 vectorised;
   walker 746 / 382 / 408); elsewhere neither (an H100 ran culling 2.6-3.6x slower: its per-tile
   gathers and overflow loop cost more than the skipped intersections; the loop is not measured
-  on GPU). impl: "xla" (the reference); "pallas": the primary and shadow ray passes as one
+  on GPU). impl: "auto" (default, `resolve_impl`: "fused" on GPU, else "xla"); "xla" (the
+  reference); "pallas": the primary and shadow ray passes as one
   kernel each (kernels/raytrace.py); "fused": the whole frame, shading included, as one kernel
   (kernels/render_fused.py). Both kernels are Triton on GPU and Pallas' slow interpreter
   elsewhere (CPU use is for tests); no culling with them.
@@ -332,6 +343,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   """
   if impl not in IMPLS:
     raise ValueError(f"render.make_renderer: impl must be one of {IMPLS}, got {impl!r}")
+  impl = resolve_impl(impl, cull, loop)
   if impl != "xla" and cull:
     raise ValueError(f"render.make_renderer: cull=True needs impl='xla' (the {impl} kernel tests "
                      "every primitive per ray block itself)")
@@ -403,7 +415,9 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
       else:
         light_xform = jnp.zeros((0, 6), jnp.float32)
       return frame(*render_fused.render(fused, prims, light_xform))
-    dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam)                           # [P, 3]
+    # HIGHEST: on a GPU the default lets this [P,3]x[3,3] product run in TF32 (10-bit mantissa),
+    # which moved 0.24% of walker RGB values by >1 vs the CPU (scripts/check_render_impls.py)
+    dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam, precision=jax.lax.Precision.HIGHEST)  # [P,3]
     if impl == "pallas":
       prims = raytrace.pack(pos, mat, size, cam_pos)
       t_hit, obj = raytrace.nearest_hit(types, prims, dirs, jnp.asarray(t_lo), jnp.asarray(t_hi))

@@ -11,6 +11,7 @@ where MuJoCo's is per vertex (Gouraud) on its plane grid, so spot falloff on pla
 grid (finger, reacher) looks smoother in MuJoCo.
 """
 
+import jax
 import jax.numpy as jnp
 
 from mjx_infopower.render import scene as scene_lib
@@ -27,8 +28,8 @@ def light_poses(lights: scene_lib.Lights, data):
     return data.light_xpos[lights.index], data.light_xdir[lights.index]
   bpos = data.xpos[lights.bodyid]                                          # [L, 3]
   bmat = data.xmat[lights.bodyid].reshape(-1, 3, 3)                        # [L, 3, 3]
-  fixed_pos = bpos + jnp.einsum("lij,lj->li", bmat, lights.pos)
-  fixed_dir = jnp.einsum("lij,lj->li", bmat, lights.dir)
+  fixed_pos = bpos + jnp.einsum("lij,lj->li", bmat, lights.pos, precision=jax.lax.Precision.HIGHEST)
+  fixed_dir = jnp.einsum("lij,lj->li", bmat, lights.dir, precision=jax.lax.Precision.HIGHEST)
   track_pos = bpos + lights.pos0
   com_pos = data.subtree_com[lights.bodyid] + lights.poscom0
   target = data.xpos[jnp.maximum(lights.targetbodyid, 0)]

@@ -106,11 +106,12 @@ def catenary_points(x0, x1, up, length, n):
   """n points [n, 3] of a string of `length` hanging between x0 and x1 (straight when taut)."""
   x01 = x1 - x0
   dist = jnp.linalg.norm(x01)
-  across = x01 - up * jnp.dot(up, x01)
+  dot = lambda a, b: jnp.dot(a, b, precision=jax.lax.Precision.HIGHEST)  # no TF32 on GPU
+  across = x01 - up * dot(up, x01)
   norm = jnp.linalg.norm(across)
   across = jnp.where(norm < mujoco.mjMINVAL, 0.0, across / jnp.maximum(norm, 1e-12))
-  h = jnp.dot(x01, across)
-  v = jnp.dot(x01, up)
+  h = dot(x01, across)
+  v = dot(x01, up)
   s = jnp.arange(n, dtype=x0.dtype) / (n - 1)
   straight = x0 + s[:, None] * x01
   # hanging bead (near vertical): polyline x0 -> bead -> x1 resampled at n points
