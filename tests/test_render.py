@@ -386,8 +386,8 @@ def test_renderer_matmuls_ask_for_full_f32(task, kw):
   m = reference.load_model(task)
   mx = mjx.put_model(m, impl="jax")
   r = render.make_renderer(m, camera=reference.TASK_CAMERAS[task.split("-")[0]], impl="xla", **kw)
-  posed = render.pose(mx, mjx.make_data(mx))        # MJX's own kinematics stay out of the trace
-  jaxpr = jax.make_jaxpr(r.render)(posed).jaxpr
+  data = jax.eval_shape(lambda: mjx.make_data(mx))  # shapes suffice; MJX's own code stays out
+  jaxpr = jax.make_jaxpr(r.render)(data).jaxpr
   precisions = _dot_precisions(jaxpr)
   assert precisions, "no matmul traced: the check would pass vacuously"
   hi = jax.lax.Precision.HIGHEST
