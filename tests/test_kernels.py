@@ -302,7 +302,7 @@ def test_fused_env_step_nested_vmap_lowers_for_cuda(monkeypatch):
                                disabled_checks=[check])(state, action)
   text = exported.mlir_module()
   assert text.count("xla.gpu.triton") == 1, text.count("xla.gpu.triton")
-  assert "grid_y = 3 : i32, grid_z = 2 : i32" in text or "grid_y = 6 : i32" in text, (
+  assert "grid_x = 16 : i32, grid_y = 3 : i32, grid_z = 2 : i32" in text, (
       [ln for ln in text.splitlines() if "grid_x" in ln][:2])
   out = exported.out_avals
   assert any(a.shape == (seeds, per_seed, 64, 64, 3) and a.dtype == jnp.uint8 for a in out), out

@@ -416,7 +416,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
         light_xform = jnp.zeros((0, 6), jnp.float32)
       return frame(*render_fused.render(fused, prims, light_xform))
     # HIGHEST: on a GPU the default lets this [P,3]x[3,3] product run in TF32 (10-bit mantissa),
-    # which moved 0.24% of walker RGB values by >1 vs the CPU (scripts/check_render_impls.py)
+    # which moved 0.26% of walker RGB values by >1 vs the CPU (scripts/check_render_impls.py)
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam, precision=jax.lax.Precision.HIGHEST)  # [P,3]
     if impl == "pallas":
       prims = raytrace.pack(pos, mat, size, cam_pos)
