@@ -95,6 +95,18 @@ def time_part(fn, ts, batch, keys, iters, seeds, donate):
   return (time.perf_counter() - t0) / iters, compile_s, ts, compiled
 
 
+def cost(compiled):
+  """(GFLOP, GB accessed) per call from XLA's cost analysis of the compiled program (None where
+  the backend gives none). A lower bound on the work, for a roofline: time >= max(FLOP / peak
+  FLOP/s, bytes / bandwidth); loops count each body once per trip only where XLA knows the trips."""
+  try:
+    c = compiled.cost_analysis()
+    c = c[0] if isinstance(c, (list, tuple)) else c
+    return c.get("flops", 0.0) / 1e9, c.get("bytes accessed", 0.0) / 1e9
+  except Exception:  # pylint: disable=broad-except  (not every backend implements it)
+    return None, None
+
+
 def _region(text):
   """The innermost REGIONS name in an op_name path (None if there is none)."""
   best, best_pos = None, -1
@@ -136,7 +148,7 @@ def hlo_regions(hlo_text):
   return region
 
 
-def summarize_trace(trace_dir, regions, top=25):
+def summarize_trace(trace_dir, regions, top=40):
   """Sum the newest trace's per-op events (those naming an `hlo_op`) by region."""
   files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.json.gz"), recursive=True),
                  key=os.path.getmtime)
@@ -202,7 +214,7 @@ def main(argv=None):
   print(f"device: {dev.device_kind} ({dev.platform}), jax {jax.__version__}, {args.variant} "
         f"B={args.batch} T={args.length} H={args.horizon} {args.image}x{args.image} {overrides}")
   print(f"{'dtype':9s} {'conv':8s} {'seeds':>5s} {'part':9s} {'ms/call':>9s} {'ms/seed':>8s} "
-        f"{'compile s':>9s}")
+        f"{'compile s':>9s} {'GFLOP':>9s} {'GB':>8s}")
   rows, last = [], None
   out = {"meta": {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__,
                   "args": vars(args)}, "rows": rows}
@@ -229,10 +241,12 @@ def main(argv=None):
           r = {"variant": args.variant, "dtype": dtype, "conv_impl": impl, "seeds": max(s, 1),
                "vmapped": bool(s), "part": name, "ms_per_call": 1e3 * dt,
                "ms_per_seed": 1e3 * dt / max(s, 1), "compile_s": comp}
+          r["gflop"], r["gbytes"] = cost(compiled)
           rows.append(r)
           save()
           print(f"{dtype:9s} {impl:8s} {str(max(s, 1)) + ('' if s else '*'):>5s} {name:9s} "
-                f"{r['ms_per_call']:9.2f} {r['ms_per_seed']:8.2f} {comp:9.1f}", flush=True)
+                f"{r['ms_per_call']:9.2f} {r['ms_per_seed']:8.2f} {comp:9.1f} "
+                f"{r['gflop'] or 0:9.1f} {r['gbytes'] or 0:8.1f}", flush=True)
           if name == "update":
             last = (compiled, ts, batch, step_keys, dtype, impl, s)
   if args.trace and last is not None:
@@ -241,7 +255,10 @@ def main(argv=None):
       for _ in range(args.trace_iters):
         ts, m = compiled(ts, batch, keys)
       jax.block_until_ready((ts, m))
-    summ = summarize_trace(args.trace_dir, hlo_regions(compiled.as_text()))
+    hlo = compiled.as_text()
+    with open(os.path.splitext(args.out)[0] + ".hlo.txt", "w") as f:   # for reading offline
+      f.write(hlo)
+    summ = summarize_trace(args.trace_dir, hlo_regions(hlo))
     summ.update({"dtype": dtype, "conv_impl": impl, "seeds": max(s, 1),
                  "updates": args.trace_iters})
     out["trace"] = summ
@@ -255,7 +272,7 @@ def main(argv=None):
       for k, v in summ["by_region_us"].items():
         print(f"  {k:14s} {v / n / 1e3:8.2f} ms/update  {100 * v / max(summ['busy_us'], 1):5.1f}%")
       print("  top kernels:")
-      for k, v in list(summ["top_kernels_us"].items())[:15]:
+      for k, v in list(summ["top_kernels_us"].items())[:25]:
         print(f"    {v / n / 1e3:8.2f} ms  {k}")
   save()
   print(f"wrote {args.out}")
