@@ -48,6 +48,34 @@ def test_encoder_impls_share_params_and_agree():
   np.testing.assert_allclose(fast_enc.apply(params, obs), lax_enc.apply(params, obs), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("hw,c,o", [((31, 31), 4, 6), ((14, 9), 6, 3)])   # odd sides, even
+def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
+  """The encoder's layer shapes (odd sides drop the row no output reads), per-seed weights under
+  vmap: values and gradients (input, kernel, bias) against nn.Conv on fresh random inputs."""
+  kx, kp, kb = jax.random.split(jax.random.PRNGKey(hw[0] * 7 + c), 3)
+  x = jax.random.normal(kx, (2, 3) + hw + (c,))
+  ref = nn.Conv(o, (4, 4), strides=(2, 2), padding="VALID")
+  params = jax.vmap(ref.init)(jax.random.split(kp, 2), x)
+  params["params"]["bias"] = jax.random.normal(kb, (2, o))
+  fast = conv.PatchConv(o, (4, 4), (2, 2), s2d=True)
+  np.testing.assert_allclose(jax.vmap(fast.apply)(params, x), jax.vmap(ref.apply)(params, x),
+                             rtol=1e-5, atol=1e-5)
+  loss = lambda m: lambda p, xi: jnp.sum(jnp.tanh(m.apply(p, xi)) ** 2)
+  g_ref = jax.vmap(jax.grad(loss(ref), argnums=(0, 1)))(params, x)
+  g_fast = jax.vmap(jax.grad(loss(fast), argnums=(0, 1)))(params, x)
+  for a, b in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_fast)):
+    np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_s2d_encoder_shares_params_with_patches():
+  obs = jax.random.randint(jax.random.PRNGKey(4), (2, 3, 32, 32, 3), 0, 256).astype(jnp.uint8)
+  params = networks.Encoder((8, 16, 16), conv_impl="lax").init(jax.random.PRNGKey(5), obs)
+  outs = [networks.Encoder((8, 16, 16), conv_impl=i).apply(params, obs) for i in ("lax", "s2d")]
+  np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-5)
+  with pytest.raises(ValueError, match="even kernel"):
+    conv.space_to_depth_conv(jnp.zeros((1, 9, 9, 2)), jnp.zeros((3, 3, 2, 4)), jnp.zeros(4))
+
+
 def test_kernel_larger_than_input_is_an_error():
   with pytest.raises(ValueError, match="smaller than the kernel"):
     conv.extract_patches(jnp.zeros((1, 3, 3, 1)), (4, 4), (2, 2))

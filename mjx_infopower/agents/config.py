@@ -43,6 +43,7 @@ from typing import Optional
 
 OBS_BOUNDS = ("nwj", "nce", "ba", "none")
 DTYPES = ("float32", "bfloat16")
+CONV_IMPLS = ("patches", "s2d", "lax")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,16 +107,18 @@ class AgentConfig:
   compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
   scan_unroll: int = 1            # lax.scan unroll of the time / imagination loops (speed only)
   conv_impl: str = "patches"      # encoder convs and decoder transposed convs: "patches" (slices
-                                  # + matmul, fast under seed vmap; agents/conv.py) | "lax"
-                                  # (nn.Conv / nn.ConvTranspose, the reference)
+                                  # + matmul, fast under seed vmap; agents/conv.py) | "s2d"
+                                  # (the encoder's patches from contiguous space-to-depth
+                                  # slices, decoder as "patches") | "lax" (nn.Conv /
+                                  # nn.ConvTranspose, the reference)
 
   def __post_init__(self):
     if self.obs_bound not in OBS_BOUNDS:
       raise ValueError(f"obs_bound must be one of {OBS_BOUNDS}, got {self.obs_bound!r}")
     if self.compute_dtype not in DTYPES:
       raise ValueError(f"compute_dtype must be one of {DTYPES}, got {self.compute_dtype!r}")
-    if self.conv_impl not in ("patches", "lax"):
-      raise ValueError(f"conv_impl must be 'patches' or 'lax', got {self.conv_impl!r}")
+    if self.conv_impl not in CONV_IMPLS:
+      raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {self.conv_impl!r}")
     if self.obs_bound == "none" and not self.empowerment_repr:
       raise ValueError("obs_bound='none' without empowerment_repr leaves no representation loss")
     if self.empowerment_policy and not self.empowerment_repr:

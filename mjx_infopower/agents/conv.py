@@ -70,6 +70,30 @@ def conv2d_patches_bias(x: jax.Array, kernel: jax.Array, bias: jax.Array,
   return jnp.einsum("...k,ko->...o", patches, weights)
 
 
+def space_to_depth_conv(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax.Array:
+  """conv2d_patches_bias(x, kernel, bias, (2, 2)) for an even kernel [2m, 2m, C, O], by
+  space-to-depth: x [..., H, W, C] -> y [..., H', W', 4C] (2x2 pixel blocks, features (a, b, C)),
+  then the stride-1 m x m VALID conv of y with the kernel regrouped as K'[p, q, (a, b, C), O] =
+  K[2p + a, 2q + b, C, O], as patches + one matmul. Same values and FLOPs as the strided patches;
+  the patches are the same size, but every slice is contiguous (stride 1) instead of strided in
+  H and W. The rows and columns of x that no output reads (odd H or W) are dropped first."""
+  kh, kw, c, o = kernel.shape
+  if kh % 2 or kw % 2:
+    raise ValueError(f"space_to_depth_conv needs an even kernel, got {(kh, kw)}")
+  mh, mw = kh // 2, kw // 2
+  h, w = x.shape[-3], x.shape[-2]
+  ho, wo = (h - kh) // 2 + 1, (w - kw) // 2 + 1
+  if ho < 1 or wo < 1:
+    raise ValueError(f"input {x.shape[-3:]} is smaller than the kernel {(kh, kw)}")
+  hs, ws = ho + mh - 1, wo + mw - 1                      # blocks the outputs read
+  lead = x.shape[:-3]
+  nl = len(lead)
+  y = x[..., :2 * hs, :2 * ws, :].reshape(lead + (hs, 2, ws, 2, c))
+  y = jnp.moveaxis(y, nl + 1, nl + 2).reshape(lead + (hs, ws, 4 * c))
+  k2 = kernel.reshape(mh, 2, mw, 2, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(mh, mw, 4 * c, o)
+  return conv2d_patches_bias(y, k2, bias, (1, 1))
+
+
 class _PatchConvBase(nn.Module):
   """The fields and parameters of flax's nn.Conv / nn.ConvTranspose that the patch convs keep."""
   features: int
@@ -92,12 +116,18 @@ class _PatchConvBase(nn.Module):
 class PatchConv(_PatchConvBase):
   """Drop-in for `nn.Conv(features, kernel_size, strides, padding="VALID")` on NHWC inputs.
 
-  fold_bias: add the bias inside the matmul (conv2d_patches_bias) rather than after it."""
+  fold_bias: add the bias inside the matmul (conv2d_patches_bias) rather than after it.
+  s2d: stride 2 and an even kernel by space_to_depth_conv (contiguous slices; bias folded)."""
   fold_bias: bool = True
+  s2d: bool = False
 
   @nn.compact
   def __call__(self, x):
     x, kernel, bias = self._params(x)
+    if self.s2d:
+      if tuple(self.strides) != (2, 2) or not self.fold_bias:
+        raise ValueError("s2d needs strides (2, 2) and fold_bias")
+      return space_to_depth_conv(x, kernel, bias)
     if self.fold_bias:
       return conv2d_patches_bias(x, kernel, bias, tuple(self.strides))
     return conv2d_patches(x, kernel, tuple(self.strides)) + bias

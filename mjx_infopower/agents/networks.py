@@ -57,7 +57,8 @@ class Encoder(nn.Module):
   channels: Sequence[int] = (32, 64, 128, 256)
   kernel: int = 4
   dtype: Dtype = jnp.float32
-  conv_impl: str = "patches"   # "patches": agents/conv.PatchConv (same params); "lax": nn.Conv
+  conv_impl: str = "patches"   # "patches" / "s2d": agents/conv.PatchConv (same params), strided
+                               # or space-to-depth slices; "lax": nn.Conv
 
   @nn.compact
   def __call__(self, obs):
@@ -65,8 +66,9 @@ class Encoder(nn.Module):
     x = preprocess(obs).reshape((-1,) + obs.shape[-3:]).astype(self.dtype)
     k = (self.kernel, self.kernel)
     for i, c in enumerate(self.channels):
-      if self.conv_impl == "patches":
-        layer = conv.PatchConv(c, k, strides=(2, 2), dtype=self.dtype, name=f"Conv_{i}")
+      if self.conv_impl in ("patches", "s2d"):
+        layer = conv.PatchConv(c, k, strides=(2, 2), dtype=self.dtype, s2d=self.conv_impl == "s2d",
+                               name=f"Conv_{i}")
       else:
         layer = nn.Conv(c, k, strides=(2, 2), padding="VALID", dtype=self.dtype, name=f"Conv_{i}")
       x = nn.relu(layer(x))
@@ -98,7 +100,7 @@ class Decoder(nn.Module):
     outs = list(self.channels[:-1])[::-1] + [3]
     for i, c in enumerate(outs):
       # names as flax auto-named the nn.ConvTranspose layers, so both impls share one param tree
-      if self.conv_impl == "patches":
+      if self.conv_impl in ("patches", "s2d"):
         layer = conv.PatchConvTranspose(c, k, strides=(2, 2), dtype=self.dtype,
                                         name=f"ConvTranspose_{i}")
       else:
