@@ -1,9 +1,15 @@
-"""Shared test set-up: CPU only, OSMesa for mujoco.Renderer, compilation cache to keep reruns fast."""
+"""Shared test set-up: CPU only, OSMesa for mujoco.Renderer, LLVM -O0 and a compilation cache to keep
+runs fast."""
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+# The CPU suite is compile-bound: LLVM at -O0 cut its compile-heavy tests by 10-35% on the 2-core
+# CI-class machine (BENCHMARKS.md, "Test suite"). Only for CPU runs (a GPU pytest keeps -O3), and
+# inherited by the CLI subprocesses the tests start. Tests compare runs made under the same flags.
+if os.environ["JAX_PLATFORMS"] == "cpu" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 import jax  # noqa: E402
 
