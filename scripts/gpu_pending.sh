@@ -20,5 +20,13 @@ timeout 200 python3 scripts/bench_env.py --tasks cartpole-balance_sparse --batch
   --shadows 1 --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused \
   --out "$OUT/env_cartpole_fused.json"
 timeout 120 python3 scripts/check_render_impls.py --task cartpole-balance --frames 4 --out "$OUT/check_cartpole.json"
+# 2. The agent at 8 seeds (issue 3; ninth session, no GPU came): the encoder gradient with the
+#    strided vs the space-to-depth patches (prediction: s2d 10-25% faster; if so, make it the
+#    default), then a device trace of the whole update by kernel (profile_agent.py also writes the
+#    optimised HLO next to the JSON, to read which fusion a kernel is).
+timeout 90 python3 scripts/profile_agent.py --seeds 8 --parts encoder --conv-impl patches,s2d \
+  --out "$OUT/prof_s8_enc.json"
+timeout 170 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
+  --out "$OUT/prof_s8.json"
 # (quadruped_contacts.py bench printed nothing within 150 s at B=8192 (fifth session) nor at
 #  B=1024 (sixth): left out until it prints per compile phase on the CPU first.)

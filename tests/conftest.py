@@ -6,10 +6,11 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 # The CPU suite is compile-bound: LLVM at -O0 cut its compile-heavy tests by 10-35% on the 2-core
-# CI-class machine (BENCHMARKS.md, "Test suite"). Only for CPU runs (a GPU pytest keeps -O3), and
-# inherited by the CLI subprocesses the tests start. Tests compare runs made under the same flags.
-if os.environ["JAX_PLATFORMS"] == "cpu" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-  os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# CI-class machine (BENCHMARKS.md, "Set-up commands"). CPU runs only (a GPU pytest keeps -O3);
+# the CLI subprocesses the tests start inherit it. Tests compare runs made under the same flags.
+_flags = os.environ.get("XLA_FLAGS", "")
+if os.environ["JAX_PLATFORMS"] == "cpu" and "xla_backend_optimization_level" not in _flags:
+  os.environ["XLA_FLAGS"] = (_flags + " --xla_backend_optimization_level=0").strip()
 
 import jax  # noqa: E402
 
