@@ -97,8 +97,9 @@ def time_part(fn, ts, batch, keys, iters, seeds, donate):
 
 def cost(compiled):
   """(GFLOP, GB accessed) per call from XLA's cost analysis of the compiled program (None where
-  the backend gives none). A lower bound on the work, for a roofline: time >= max(FLOP / peak
-  FLOP/s, bytes / bandwidth); loops count each body once per trip only where XLA knows the trips."""
+  the backend gives none). An undercount for the scanned parts: it seems to count a while loop's
+  body once, not once per trip (on XLA:CPU the whole --small update came out at its encoder's
+  0.2 GFLOP). Good for loop-free parts (encoder) and for comparing two forms of one part."""
   try:
     c = compiled.cost_analysis()
     c = c[0] if isinstance(c, (list, tuple)) else c
