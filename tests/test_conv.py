@@ -40,10 +40,11 @@ def test_patch_conv_gradients_and_vmap_over_weights_match(fold_bias):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_encoder_impls_share_params_and_agree():
+@pytest.mark.parametrize("impl", ["patches", "s2d"])
+def test_encoder_impls_share_params_and_agree(impl):
   obs = jax.random.randint(jax.random.PRNGKey(2), (2, 3, 32, 32, 3), 0, 256).astype(jnp.uint8)
   lax_enc = networks.Encoder((8, 16, 16), conv_impl="lax")
-  fast_enc = networks.Encoder((8, 16, 16), conv_impl="patches")
+  fast_enc = networks.Encoder((8, 16, 16), conv_impl=impl)
   params = lax_enc.init(jax.random.PRNGKey(3), obs)
   np.testing.assert_allclose(fast_enc.apply(params, obs), lax_enc.apply(params, obs), rtol=1e-5, atol=1e-5)
 
@@ -67,11 +68,7 @@ def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
-def test_s2d_encoder_shares_params_with_patches():
-  obs = jax.random.randint(jax.random.PRNGKey(4), (2, 3, 32, 32, 3), 0, 256).astype(jnp.uint8)
-  params = networks.Encoder((8, 16, 16), conv_impl="lax").init(jax.random.PRNGKey(5), obs)
-  outs = [networks.Encoder((8, 16, 16), conv_impl=i).apply(params, obs) for i in ("lax", "s2d")]
-  np.testing.assert_allclose(outs[1], outs[0], rtol=1e-5, atol=1e-5)
+def test_space_to_depth_conv_needs_an_even_kernel():
   with pytest.raises(ValueError, match="even kernel"):
     conv.space_to_depth_conv(jnp.zeros((1, 9, 9, 2)), jnp.zeros((3, 3, 2, 4)), jnp.zeros(4))
 
