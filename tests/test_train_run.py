@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 
+import jax
 import pytest
 
 from mjx_infopower.train import checkpoint
@@ -84,7 +85,9 @@ def test_memory_estimate_refuses_oversize_run(tmp_path):
   env, agent = _factories()["env_factory"](ok, "train"), _factories()["agent_factory"](ok, None)
   from mjx_infopower.train import memory, program
   init_fn, _, _ = program.make_train(ok, env, env, agent)
-  memory.check(ok, memory.estimate(ok, init_fn, env.episode_length, 1), int(0.05 * memory.GiB), "test", 1)
+  hp = {k: v[0] for k, v in program.per_seed_hparams(ok).items()}
+  shapes = jax.eval_shape(init_fn, jax.random.PRNGKey(0), hp)
+  memory.check(ok, memory.estimate(ok, shapes, env.episode_length, 1), int(0.05 * memory.GiB), "test", 1)
 
 
 def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(tmp_path):

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
 import time
 from typing import Callable
 
@@ -110,10 +111,6 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
 
   mesh = sharding.make_mesh(cfg.seeds)
   n_dev = mesh.devices.size
-  est = memory.estimate(cfg, init_fn, cfg.episode_len(L), n_dev)
-  limit, source = memory.device_limit_bytes(cfg)
-  memory.check(cfg, est, limit, source, n_dev)
-
   init_v = sharding.jit_seeds(init_fn, mesh)
   iter_v = sharding.jit_seeds(iteration_fn, mesh, donate=True)
   eval_v = sharding.jit_seeds(eval_fn, mesh)
@@ -121,12 +118,22 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   keys = sharding.put(program.seed_keys(cfg), sh)
   hp = sharding.put(program.per_seed_hparams(cfg), sh)
 
+  # All seeds' state shapes, allocating nothing; the trace is reused when init_v runs below.
+  shapes = jax.eval_shape(init_v, keys, hp)
+  est = memory.estimate(cfg, jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), shapes),
+                        cfg.episode_len(L), n_dev)
+  limit, source = memory.device_limit_bytes(cfg)
+  memory.check(cfg, est, limit, source, n_dev)
+  abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh, weak_type=s.weak_type),
+                          shapes)
+  # The iteration and eval programs compile on worker threads while init (or the restore) runs:
+  # XLA compiles one program on about one core, so on 2 cores the start-up overlaps.
+  iter_v, eval_v = _compile_ahead(iter_v, abstract), _compile_ahead(eval_v, abstract)
+
   purge = None
   if resume:
     path, meta = checkpoint.latest(logdir)
     checkpoint.check_config(meta, cfg, path, cfg.capacity(L))
-    abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh),
-                            jax.eval_shape(init_v, keys, hp))
     state = checkpoint.restore(path, abstract)
     start = int(meta["iteration"])
     purge = int(meta["env_steps"]) + 1
@@ -196,6 +203,28 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
       logger.close()
   summary = _summarise(cfg, logdir, it, n_iter, last, durations) if main else {}
   return summary
+
+
+def _compile_ahead(jitted, abstract) -> Callable:
+  """`jitted`, compiled for `abstract` on a daemon thread (an error or Ctrl-C in the main thread
+  does not wait for it); calling the result waits for the compile, then runs the executable."""
+  out: dict = {}
+
+  def work():
+    try:
+      out["exe"] = jitted.lower(abstract).compile()
+    except BaseException as e:  # re-raised in the caller's thread
+      out["error"] = e
+
+  thread = threading.Thread(target=work, name=f"compile-{getattr(jitted, '__name__', 'program')}", daemon=True)
+  thread.start()
+
+  def call(*args):
+    thread.join()
+    if "error" in out:
+      raise out["error"]
+    return out["exe"](*args)
+  return call
 
 
 def _evaluate(cfg, eval_v, state, logdir: str, main: bool) -> dict:

@@ -1,6 +1,6 @@
 """Pre-run device-memory estimate: refuse a seeds x capacity that cannot fit, before allocating.
 
-Per seed: the exact bytes of `RunState` (from `jax.eval_shape(init_fn)`, so the replay, params,
+Per seed: the exact bytes of `RunState` (from `jax.eval_shape` of the init program, so the replay, params,
 optimiser states; nothing is allocated) plus an activation estimate for one iteration:
 - updates: `ACTIVATION_FACTOR` x the float32 image batch B*T*H*W*3*4 bytes (conv activations
   kept for the backward pass, the RSSM and imagination are small beside them), and
@@ -57,13 +57,9 @@ def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
   return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")), "host RAM (no device memory_stats)"
 
 
-def estimate(cfg, init_fn, episode_len: int, num_devices: int) -> Estimate:
-  """Bytes per seed of `init_fn`'s state (no allocation) and of one iteration's activations."""
-  from mjx_infopower.train import program  # for per-seed inputs of init_fn
-
-  key = jax.random.PRNGKey(0)
-  hp = {k: v[0] for k, v in program.per_seed_hparams(cfg).items()}
-  shapes = jax.eval_shape(init_fn, key, hp)
+def estimate(cfg, shapes, episode_len: int, num_devices: int) -> Estimate:
+  """Bytes per seed of one seed's `RunState` `shapes` (ShapeDtypeStructs, e.g. from
+  `jax.eval_shape(init_fn, key, hparams)`: nothing allocated) and of one iteration's activations."""
   nbytes = lambda tree: sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(tree))
   state_bytes = nbytes(shapes)
   replay_bytes = nbytes(shapes.replay)
