@@ -170,11 +170,19 @@ class PixelEnv:
     `level` (optional, may be traced) overrides the distractor level for this env.
     """
     k_init, k_spare, k_dist, k_next = jax.random.split(rng, 4)
-    _, data = self._prepare(k_init)
+    if self._task.spec.settle_steps:
+      # cheetah: the episode's state and the auto-reset spare settle (200 substeps each) in one
+      # vmapped pass, so that physics is traced and compiled once (its env test: -9% on CPU).
+      inits, datas = jax.vmap(self._prepare)(jnp.stack([k_init, k_spare]))
+      data = jax.tree.map(lambda x: x[0], datas)
+      spare = jax.tree.map(lambda x: x[1], inits)
+    else:
+      _, data = self._prepare(k_init)
+      spare = self._prepare(k_spare)[0] if self._task.propose is not None else None
     info = {"rng": k_next, "steps": jnp.zeros((), jnp.int32), "first": jnp.ones((), bool),
             "qpos": data.qpos, "qvel": data.qvel}
-    if self._task.spec.settle_steps or self._task.propose is not None:
-      info["spare_init"] = self._prepare(k_spare)[0]
+    if spare is not None:
+      info["spare_init"] = spare
     if self._task.propose is not None:
       info["spare_ok"] = jnp.ones((), bool)
     dstate = None
