@@ -120,12 +120,12 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
 
   # All seeds' state shapes, allocating nothing; the trace is reused when init_v runs below.
   shapes = jax.eval_shape(init_v, keys, hp)
-  est = memory.estimate(cfg, jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), shapes),
-                        cfg.episode_len(L), n_dev)
+  one_seed = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), shapes)
+  est = memory.estimate(cfg, one_seed, cfg.episode_len(L), n_dev)
   limit, source = memory.device_limit_bytes(cfg)
   memory.check(cfg, est, limit, source, n_dev)
-  abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh, weak_type=s.weak_type),
-                          shapes)
+  abstract = jax.tree.map(
+      lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh, weak_type=s.weak_type), shapes)
   # The iteration and eval programs compile on worker threads while init (or the restore) runs:
   # XLA compiles one program on about one core, so on 2 cores the start-up overlaps.
   iter_v, eval_v = _compile_ahead(iter_v, abstract), _compile_ahead(eval_v, abstract)
@@ -216,7 +216,7 @@ def _compile_ahead(jitted, abstract) -> Callable:
     except BaseException as e:  # re-raised in the caller's thread
       out["error"] = e
 
-  thread = threading.Thread(target=work, name=f"compile-{getattr(jitted, '__name__', 'program')}", daemon=True)
+  thread = threading.Thread(target=work, name=f"compile-{jitted.__name__}", daemon=True)
   thread.start()
 
   def call(*args):

@@ -1,7 +1,7 @@
 """Pre-run device-memory estimate: refuse a seeds x capacity that cannot fit, before allocating.
 
-Per seed: the exact bytes of `RunState` (from `jax.eval_shape` of the init program, so the replay, params,
-optimiser states; nothing is allocated) plus an activation estimate for one iteration:
+Per seed: the exact bytes of `RunState` (from `jax.eval_shape` of the init program, so the replay,
+params, optimiser states; nothing is allocated) plus an activation estimate for one iteration:
 - updates: `ACTIVATION_FACTOR` x the float32 image batch B*T*H*W*3*4 bytes (conv activations
   kept for the backward pass, the RSSM and imagination are small beside them), and
 - collection / evaluation: the trajectories K*(L+1) and eval_episodes*(L+1) frames with their
