@@ -34,6 +34,14 @@ def _pairs(m):
   return {(int(a), int(b)) for a, b, _ in collision_driver.geom_pairs(m)}
 
 
+def test_constants_are_dm_controls():
+  from dm_control.suite import quadruped as dmc_quadruped
+  # pylint: disable=protected-access
+  assert (quadruped.WALK_SPEED, quadruped.RUN_SPEED, quadruped.TIME_LIMIT, quadruped.CONTROL_TIMESTEP) == (
+      dmc_quadruped._WALK_SPEED, dmc_quadruped._RUN_SPEED, dmc_quadruped._DEFAULT_TIME_LIMIT,
+      dmc_quadruped._CONTROL_TIMESTEP)
+
+
 def test_pruned_model_is_full_model_minus_excluded_self_pairs():
   full, pruned = _model("full"), _model("pruned")
   assert quadruped.n_geom_pairs(full) == 159 and quadruped.n_geom_pairs(pruned) < quadruped.n_geom_pairs(full)

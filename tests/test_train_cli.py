@@ -42,13 +42,31 @@ def test_key_value_overrides_parse_and_bad_items_name_the_flag():
     _parse(["--logdir", "x", "--per-seed", "c0"])
 
 
+def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():
+  lvl = "--xla_backend_optimization_level"
+  assert cli.fast_compile_flags("", "debug", None) == f"{lvl}=0"
+  assert cli.fast_compile_flags("--xla_dump_to=/d", "debug", None) == f"--xla_dump_to=/d {lvl}=0"
+  assert cli.fast_compile_flags(f"{lvl}=3", "debug", None) is None      # the user's level wins
+  assert cli.fast_compile_flags("", "debug", False) is None
+  assert cli.fast_compile_flags("", "cpu-demo", None) is None and cli.fast_compile_flags("", None, None) is None
+  assert cli.fast_compile_flags("", None, True) == f"{lvl}=0"
+  assert cli.fast_compile_flags(f"{lvl}=0", None, True) is None
+  with pytest.raises(ValueError, match="sets another level"):
+    cli.fast_compile_flags(f"{lvl}=2", None, True)
+
+
 def test_debug_preset_end_to_end(tmp_path):
   logdir = str(tmp_path / "run")
-  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu", "MUJOCO_GL": "osmesa",
+  # conftest's -O0 taken out of XLA_FLAGS: the debug preset's --fast-compile default puts it back
+  # (and raises if importing the training code had already started JAX's backends)
+  flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split()
+                   if not f.startswith("--xla_backend_optimization_level"))
+  env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu", "MUJOCO_GL": "osmesa", "XLA_FLAGS": flags,
          "PYOPENGL_PLATFORM": "osmesa", "JAX_COMPILATION_CACHE_DIR": os.path.join(ROOT, ".cache", "jax")}
   cmd = [sys.executable, "-m", "mjx_infopower.cli", "train", "--preset", "debug", "--logdir", logdir]
   r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
   assert r.returncode == 0, r.stderr[-4000:]
+  assert "[train] fast compile: XLA_FLAGS=" in r.stdout, r.stdout[:2000]
   assert "ETA" in r.stdout and "fps" in r.stdout and "eval/return" in r.stdout, r.stdout[-2000:]
   cfg = json.load(open(os.path.join(logdir, "config.json")))
   assert cfg["task"] == config.PRESETS["debug"]["task"]

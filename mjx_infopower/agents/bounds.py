@@ -19,12 +19,16 @@ estimate of I per sample (a mean over the N rows), in nats.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_infopower.agents import dists
 
-_LOG_2PI = float(jnp.log(2.0 * jnp.pi))
+# log(2 pi) rounded to float32 (the value jnp.log gave), without touching a JAX backend at import
+_LOG_2PI = float(np.float32(math.log(2.0 * math.pi)))
 
 
 def _check_scores(scores):

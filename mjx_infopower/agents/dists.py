@@ -6,10 +6,14 @@ compose with vmap/scan and cost nothing to trace. All computed in float32.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-_LOG_2PI = float(jnp.log(2.0 * jnp.pi))
+# log(2 pi) rounded to float32 (the value jnp.log gave), without touching a JAX backend at import
+_LOG_2PI = float(np.float32(math.log(2.0 * math.pi)))
 
 
 def _f32(*xs):

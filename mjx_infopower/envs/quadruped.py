@@ -54,18 +54,20 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from dm_control.suite import common as dmc_common
-from dm_control.suite import quadruped as dmc_quadruped
 from mujoco import mjx
 from mujoco.mjx._src import collision_driver
 from mujoco_playground._src import reward as pg_reward
 
 from mjx_infopower.envs import initial_states
 
-WALK_SPEED = dmc_quadruped._WALK_SPEED  # pylint: disable=protected-access
-RUN_SPEED = dmc_quadruped._RUN_SPEED  # pylint: disable=protected-access
-TIME_LIMIT = dmc_quadruped._DEFAULT_TIME_LIMIT  # pylint: disable=protected-access
-CONTROL_TIMESTEP = dmc_quadruped._CONTROL_TIMESTEP  # pylint: disable=protected-access
+# dm_control.suite.quadruped's _WALK_SPEED, _RUN_SPEED, _DEFAULT_TIME_LIMIT, _CONTROL_TIMESTEP
+# (tests/test_quadruped.py checks them against it). Written out so that importing our envs does not
+# import dm_control, whose renderer set-up warns without a display (it is imported when a quadruped
+# model is built).
+WALK_SPEED = 0.5
+RUN_SPEED = 5
+TIME_LIMIT = 20
+CONTROL_TIMESTEP = 0.02
 SOLVER_ITERATIONS = (4, 8)  # (iterations, ls_iterations); dm_control: (100, 50)
 HEIGHT_STEP = 0.01  # dm_control raises the body in 1 cm increments
 
@@ -111,6 +113,8 @@ def make_mj_model(speed: float, contacts: str = "pruned") -> mujoco.MjModel:
   """
   if contacts not in CONTACTS:
     raise ValueError(f"contacts must be one of {CONTACTS}, got {contacts!r}")
+  from dm_control.suite import common as dmc_common
+  from dm_control.suite import quadruped as dmc_quadruped
   xml = dmc_quadruped.make_model(floor_size=TIME_LIMIT * speed, terrain=False,
                                  rangefinders=False, walls_and_ball=False)
   spec = mujoco.MjSpec.from_string(xml, dmc_common.ASSETS)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import typing
 
@@ -73,7 +74,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--logdir", required=True, help="run directory (refused if it exists, unless --resume)")
   parser.add_argument("--resume", action="store_true", help="continue the run in --logdir from its newest checkpoint")
   parser.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+  parser.add_argument("--fast-compile", action=argparse.BooleanOptionalAction, default=None,
+                      help="compile with LLVM at -O0 (XLA_FLAGS --xla_backend_optimization_level=0): "
+                      "faster start-up, slower steps, float results that differ in the last bits "
+                      "(resume with the same setting to continue exactly; default: on for the presets "
+                      f"{sorted(FAST_COMPILE_PRESETS)}, unless XLA_FLAGS already sets the level)")
   add_config_arguments(parser)
+
+
+# Presets whose run time is nearly all compiling: the debug preset took 78.6 s at XLA's default
+# -O3 and 54.8 s at -O0 on a 2-core AMD EPYC (BENCHMARKS.md, "Set-up commands").
+FAST_COMPILE_PRESETS = frozenset({"debug"})
+_OPT_FLAG = "--xla_backend_optimization_level"
+
+
+def fast_compile_flags(xla_flags: str, preset: str | None, fast_compile: bool | None) -> str | None:
+  """The XLA_FLAGS to run with, or None to leave them. An explicit level in `xla_flags` wins over
+  the preset's default; `--fast-compile` with a conflicting explicit level is refused."""
+  has_level = _OPT_FLAG in xla_flags
+  if fast_compile is None:
+    if preset not in FAST_COMPILE_PRESETS or has_level:
+      return None
+  elif not fast_compile:
+    return None
+  elif has_level:
+    if f"{_OPT_FLAG}=0" in xla_flags.split():
+      return None
+    raise ValueError(f"--fast-compile asks for {_OPT_FLAG}=0 but XLA_FLAGS sets another level "
+                     f"({xla_flags!r})")
+  return (xla_flags + f" {_OPT_FLAG}=0").strip()
 
 
 def overrides_from_args(args: argparse.Namespace) -> dict:
@@ -94,6 +123,18 @@ def config_from_args(args: argparse.Namespace) -> config_lib.TrainConfig:
   return config_lib.load(args.preset, **overrides_from_args(args))
 
 
+def _apply_fast_compile(args: argparse.Namespace) -> None:
+  """Sets XLA_FLAGS for --fast-compile; must run before JAX starts its backends (it reads them then)."""
+  flags = fast_compile_flags(os.environ.get("XLA_FLAGS", ""), args.preset, getattr(args, "fast_compile", None))
+  if flags is None:
+    return
+  from jax._src import xla_bridge
+  if xla_bridge.backends_are_initialized():
+    raise ValueError("--fast-compile: JAX's backends already started, XLA_FLAGS can no longer change")
+  os.environ["XLA_FLAGS"] = flags
+  print(f"[train] fast compile: XLA_FLAGS={flags!r} (--no-fast-compile for XLA's default)", flush=True)
+
+
 def main(args: argparse.Namespace) -> int:
   from mjx_infopower.train import loop  # heavy imports only when running
 
@@ -102,6 +143,7 @@ def main(args: argparse.Namespace) -> int:
     if args.print_config:
       print(cfg.to_json())
       return 0
+    _apply_fast_compile(args)
     loop.run(cfg, args.logdir, resume=args.resume)
   except (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError) as e:
     print(f"mjx-infopower train: error: {e}", file=sys.stderr)
