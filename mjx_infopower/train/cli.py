@@ -82,8 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   add_config_arguments(parser)
 
 
-# Presets whose run time is nearly all compiling: the debug preset took 78.6 s at XLA's default
-# -O3 and 54.8 s at -O0 on a 2-core AMD EPYC (BENCHMARKS.md, "Set-up commands").
+# Presets whose run time is nearly all compiling: the debug preset took 78.4 s at XLA's default
+# -O3 and 53.7 s at -O0 on a 2-core AMD EPYC (BENCHMARKS.md, "Set-up commands").
 FAST_COMPILE_PRESETS = frozenset({"debug"})
 _OPT_FLAG = "--xla_backend_optimization_level"
 

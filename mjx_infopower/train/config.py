@@ -157,8 +157,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # The paper's settings (also the dataclass defaults), spelled out.
     "paper": dict(env_steps=1_000_000, prefill_episodes=7, updates_per_iter=100, batch_size=50,
                   seq_len=50, envs_per_seed=1, action_repeat=2, image_size=64, eval_every=10_000),
-    # Tiny: >= 3 iterations. Issue 4 asks for about a minute on 2 CPU cores; it takes ~2.2 min on
-    # the 2-core CI-class Xeon, nearly all compiling (docs/PERF_NOTES.md, tenth session).
+    # Tiny: >= 3 iterations, nearly all compiling; the CLI compiles it at -O0 (train/cli.py
+    # --fast-compile): 54 s on a 2-core AMD EPYC (eleventh session), ~2.2 min on the slower 2-core
+    # Xeon of the tenth (docs/PERF_NOTES.md).
     "debug": dict(task="cartpole-balance", distractor="none", image_size=64, env_steps=200,
                   episode_steps=20, prefill_episodes=2, updates_per_iter=2, batch_size=2, seq_len=8,
                   eval_every=40, sim_points=8, checkpoint_every=1, agent=_TINY_AGENT),
