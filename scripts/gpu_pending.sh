@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
-# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1, 2 or 3) with carry
+# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4) with carry
 # [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
@@ -39,5 +39,13 @@ case "${1:-1}" in
   timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 16 \
     --unroll 5 --conv-impl s2d --out "$OUT/agent_best.json"
   timeout 200 $B --tasks quadruped-walk --batch-sizes 1,64 --out "$OUT/env_quadruped_small.json"
+  ;;
+4)
+  # Issue 4's throughput (1M env steps <= 30 min for one seed, <= 90 min for 8): the training
+  # program's collection and updates timed apart and projected, with the fastest agent settings
+  # known (bf16 + scan unroll 5; the fifth session's f32 figure: 4 seeds 7.70 s per iteration)
+  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 8 \
+    --distractor natural --repeats 2 --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' \
+    --out "$OUT/train_bf16_u5.json"
   ;;
 esac
