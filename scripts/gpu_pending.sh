@@ -23,7 +23,7 @@ case "${1:-1}" in
   ;;
 2)
   # quadruped (our port; contacts pruned): its GPU compile was never timed, so it goes first with a long limit
-  timeout 260 $B --tasks quadruped-walk --batch-sizes 8192,1024 --out "$OUT/env_quadruped.json"
+  timeout 260 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
   timeout 150 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
   timeout 100 python3 scripts/check_render_impls.py --task cartpole-balance --frames 4 --out "$OUT/check_cartpole.json"
   ;;
@@ -38,7 +38,7 @@ case "${1:-1}" in
   # the fastest settings known so far together (bf16 12-20%, unroll 5 17% at one seed; s2d unmeasured)
   timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 16 \
     --unroll 5 --conv-impl s2d --out "$OUT/agent_best.json"
-  timeout 200 $B --tasks quadruped-walk --batch-sizes 1,64 --out "$OUT/env_quadruped_small.json"
+  timeout 200 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
   ;;
 4)
   # Issue 4's throughput (1M env steps <= 30 min for one seed, <= 90 min for 8): the training
