@@ -1,6 +1,7 @@
 """Sweeps: every paper experiment plans its runs; Table 1's levels share one program per variant
 (seeds x levels vmapped through per-seed levels); --scale shrinks env steps."""
 import argparse
+import json
 
 import pytest
 
@@ -33,3 +34,28 @@ def test_dry_run_lists_and_runs_nothing(tmp_path, capsys):
   out = capsys.readouterr().out
   assert out.count("\n") == len(sweeps.SWEEPS["clean"].rows) and "env_steps=1,000" in out
   assert not (tmp_path / "s").exists()
+
+
+def test_resume_skips_only_finished_runs(tmp_path):
+  run = tmp_path / "r"
+  assert sweeps.run_action(str(run), resume=True) == "new"          # nothing there yet
+  run.mkdir()
+  assert sweeps.run_action(str(run), resume=False) == "new"         # loop.run will refuse it
+  assert sweeps.run_action(str(run), resume=True) == "resume"       # killed before a summary
+  (run / "summary.json").write_text(json.dumps({"finished": False}))  # stopped by Ctrl-C
+  assert sweeps.run_action(str(run), resume=True) == "resume"
+  (run / "summary.json").write_text(json.dumps({"finished": True}))
+  assert sweeps.run_action(str(run), resume=True) == "skip"
+
+
+def test_existing_run_dir_without_resume_is_a_clear_error(tmp_path, capsys):
+  p = argparse.ArgumentParser()
+  sweeps.add_arguments(p)
+  root = tmp_path / "s"
+  first = sweeps.plan("clean", 4, 0.001, "debug", {})[0][0]
+  (root / first).mkdir(parents=True)
+  (root / first / "metrics.jsonl").write_text("{}\n")
+  args = p.parse_args(["clean", "--scale", "0.001", "--preset", "debug", "--logdir", str(root)])
+  assert sweeps.main(args) == 2
+  assert "already exists" in capsys.readouterr().err
+  assert (root / first / "metrics.jsonl").read_text() == "{}\n"

@@ -74,12 +74,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--logdir", required=True, help="run directory (refused if it exists, unless --resume)")
   parser.add_argument("--resume", action="store_true", help="continue the run in --logdir from its newest checkpoint")
   parser.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
+  add_fast_compile_argument(parser)
+  add_config_arguments(parser)
+
+
+def add_fast_compile_argument(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--fast-compile", action=argparse.BooleanOptionalAction, default=None,
                       help="compile with LLVM at -O0 (XLA_FLAGS --xla_backend_optimization_level=0): "
                       "faster start-up, slower steps, float results that differ in the last bits "
                       "(resume with the same setting to continue exactly; default: on for the presets "
                       f"{sorted(FAST_COMPILE_PRESETS)}, unless XLA_FLAGS already sets the level)")
-  add_config_arguments(parser)
 
 
 # Presets whose run time is nearly all compiling: the debug preset took 78.4 s at XLA's default
@@ -123,7 +127,7 @@ def config_from_args(args: argparse.Namespace) -> config_lib.TrainConfig:
   return config_lib.load(args.preset, **overrides_from_args(args))
 
 
-def _apply_fast_compile(args: argparse.Namespace) -> None:
+def apply_fast_compile(args: argparse.Namespace) -> None:
   """Sets XLA_FLAGS for --fast-compile; must run before JAX starts its backends (it reads them then)."""
   flags = fast_compile_flags(os.environ.get("XLA_FLAGS", ""), args.preset, getattr(args, "fast_compile", None))
   if flags is None:
@@ -143,7 +147,7 @@ def main(args: argparse.Namespace) -> int:
     if args.print_config:
       print(cfg.to_json())
       return 0
-    _apply_fast_compile(args)
+    apply_fast_compile(args)
     loop.run(cfg, args.logdir, resume=args.resume)
   except (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError) as e:
     print(f"mjx-infopower train: error: {e}", file=sys.stderr)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import sys
 
@@ -91,6 +92,19 @@ def plan(name: str, seeds: int, scale: float, preset: str | None, overrides: dic
   return runs
 
 
+def run_action(logdir: str, resume: bool) -> str:
+  """What the sweep does with one run: "new" (no --resume: loop.run refuses an existing dir),
+  "skip" (--resume and its summary.json says finished), else "resume" if its dir exists."""
+  if not resume or not os.path.isdir(logdir):
+    return "new"
+  summary = os.path.join(logdir, "summary.json")
+  if os.path.exists(summary):
+    with open(summary) as f:
+      if json.load(f).get("finished"):
+        return "skip"
+  return "resume"        # stopped early (Ctrl-C writes a summary with finished false) or killed
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("sweep", choices=sorted(SWEEPS), help="which paper experiment")
   parser.add_argument("--logdir", default=None, help="root of the sweep's run dirs (default runs/sweep-<name>)")
@@ -99,6 +113,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--preset", choices=sorted(config_lib.PRESETS), default=None, help="base config for every run")
   parser.add_argument("--dry-run", action="store_true", help="list the runs and exit")
   parser.add_argument("--resume", action="store_true", help="resume runs whose dirs exist; skip finished ones")
+  from mjx_infopower.train import cli  # light: argparse and the config
+  cli.add_fast_compile_argument(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -114,13 +130,17 @@ def main(args: argparse.Namespace) -> int:
           + (f" per_seed={cfg.per_seed}" if cfg.per_seed else ""))
   if args.dry_run:
     return 0
-  from mjx_infopower.train import loop, plots  # heavy imports only when running
-  for run_name, _, cfg in runs:
-    logdir = os.path.join(root, run_name)
-    summary = os.path.join(logdir, "summary.json")
-    if args.resume and os.path.exists(summary):
-      continue
-    loop.run(cfg, logdir, resume=args.resume and os.path.isdir(logdir))
+  from mjx_infopower.train import checkpoint, cli, loop, plots  # heavy imports only when running
+  try:
+    cli.apply_fast_compile(args)
+    for run_name, _, cfg in runs:
+      logdir = os.path.join(root, run_name)
+      action = run_action(logdir, args.resume)
+      if action != "skip":
+        loop.run(cfg, logdir, resume=action == "resume")
+  except (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError) as e:
+    print(f"mjx-infopower sweep: error: {e}", file=sys.stderr)
+    return 2
   sw = SWEEPS[args.sweep]
   records = plots.load_records([os.path.join(root, n) for n, _, _ in runs])
   rows = []
