@@ -25,6 +25,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from mjx_infopower import outputs
 from mjx_infopower import agents
 
 
@@ -108,7 +109,9 @@ def main(argv=None):
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
   p.add_argument("--conv-impl", default="patches", help="comma-separated AgentConfig.conv_impl values")
   p.add_argument("--out", default="results.json")
+  outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  outputs.check_new(p, args, args.out)
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)

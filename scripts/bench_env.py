@@ -26,6 +26,8 @@ import subprocess
 import time
 import traceback
 
+from mjx_infopower import outputs  # light (argparse, os); the envs are imported inside the functions
+
 DEFAULT_TASKS = "cartpole-balance_sparse,walker-walk,cheetah-run,quadruped-walk"
 
 
@@ -47,7 +49,10 @@ def parse_args(argv=None):
                  help="envs.make(render_impl=...): pallas = ray kernels, fused = whole-frame "
                       "kernel (GPU)")
   p.add_argument("--out", default="results.json")
-  return p.parse_args(argv)
+  outputs.add_overwrite_flag(p)
+  args = p.parse_args(argv)
+  outputs.check_new(p, args, args.out)
+  return args
 
 
 def machine() -> dict:

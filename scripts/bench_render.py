@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from mjx_infopower import outputs
 from mjx_infopower import render
 from mjx_infopower.render import reference
 
@@ -85,7 +86,9 @@ def main():
                  help="make_renderer(loop=...): ray passes as loops over primitives (auto: on for "
                       "XLA:CPU when not culling); only with --impl xla and culling off")
   p.add_argument("--out", default=None)
+  outputs.add_overwrite_flag(p)
   args = p.parse_args()
+  outputs.check_new(p, args, args.out)
   m = reference.load_model(args.task)
   camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
   opts = {"on": [True], "off": [False], "both": [True, False]}

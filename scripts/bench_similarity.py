@@ -17,6 +17,7 @@ import time
 import jax
 import numpy as np
 
+from mjx_infopower import outputs
 from mjx_infopower.train import similarity
 
 
@@ -62,7 +63,9 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 8], help="vmapped batch sizes")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--out", default="", help="write results JSON here")
+    outputs.add_overwrite_flag(p)
     args = p.parse_args()
+    outputs.check_new(p, args, args.out)
 
     rng = np.random.default_rng(1)
     lat, st = rng.normal(size=(6, 5)).astype(np.float32), rng.normal(size=(6, 3)).astype(np.float32)

@@ -23,6 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower.train import cli  # noqa: E402
 from mjx_infopower.train import config as config_lib  # noqa: E402
 from mjx_infopower.train import program  # noqa: E402
@@ -86,7 +87,9 @@ def main(argv=None):
                  help="any TrainConfig field (JSON value), e.g. batch_size=8")
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--out", default="results.json")
+  outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  outputs.check_new(p, args, args.out)
   over = {k: v for k, v in (("task", args.task), ("variant", args.variant),
                             ("distractor", args.distractor)) if v is not None}
   over.update(cli.parse_overrides(args.set))

@@ -21,6 +21,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from bench_render import posed_batch  # noqa: E402
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import render  # noqa: E402
 from mjx_infopower.render import reference  # noqa: E402
 
@@ -32,7 +33,9 @@ def main():
   p.add_argument("--shadows", type=int, default=1)
   p.add_argument("--impls", default="xla,pallas,fused")
   p.add_argument("--out", default=None)
+  outputs.add_overwrite_flag(p)
   args = p.parse_args()
+  outputs.check_new(p, args, args.out)
   m = reference.load_model(args.task)
   camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
   template, fields = posed_batch(m, args.frames, seed=11)

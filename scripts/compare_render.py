@@ -20,6 +20,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import render  # noqa: E402
 from mjx_infopower.render import reference  # noqa: E402
 
@@ -93,7 +94,9 @@ def main():
   p.add_argument("--scale", type=int, default=4, help="nearest-neighbour upscaling of the PNG")
   p.add_argument("--no-shadows", action="store_true")
   p.add_argument("--json", default=None, help="write {task, iou_mean, iou, rgb_mae} here")
+  outputs.add_overwrite_flag(p)
   args = p.parse_args()
+  outputs.check_new(p, args, args.out, args.json)
   grid, ious, mae = compare(args.task, args.states, args.size, args.seed, not args.no_shadows)
   big = cv2.resize(grid, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_NEAREST)
   cv2.imwrite(args.out, big[..., ::-1])

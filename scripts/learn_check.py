@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import agents  # noqa: E402
 from mjx_infopower.train import cli, config, program  # noqa: E402
 from tests.test_train_fakes import FakeEnv  # noqa: E402
@@ -63,7 +64,9 @@ def main(argv=None):
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="AgentConfig override, value parsed as JSON")
   p.add_argument("--out", default="")
+  outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
+  outputs.check_new(p, a, a.out)
   overrides = cli.parse_overrides(a.set)
   rows = {int(s): run(a.variant, int(s), a.iters, overrides) for s in a.seeds.split(",")}
   last = [r[-1] for r in rows.values()]

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_infopower import outputs
 from mjx_infopower import agents, envs
 from mjx_infopower.train import cli, rollout
 
@@ -83,7 +84,9 @@ def main(argv=None):
   p.add_argument("--full-size", action="store_true", help="the paper's network sizes (slow on CPU)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
   p.add_argument("--out", default="probe_repr.json")
+  outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
+  outputs.check_new(p, a, a.out)
   overrides = {**({} if a.full_size else SMALL), **cli.parse_overrides(a.set)}
   t0 = time.time()
   data, env = collect(a.task, a.episodes, a.length, None if a.distractor == "none" else a.distractor, a.seed)

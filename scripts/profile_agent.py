@@ -33,6 +33,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import agents  # noqa: E402
 from mjx_infopower.agents import behavior, world_model  # noqa: E402
 from mjx_infopower.train import cli  # noqa: E402
@@ -206,7 +207,9 @@ def main(argv=None):
   p.add_argument("--trace-iters", type=int, default=3)
   p.add_argument("--trace-dir", default="/tmp/agent_trace")
   p.add_argument("--out", default="profile.json")
+  outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  outputs.check_new(p, args, args.out, os.path.splitext(args.out)[0] + ".hlo.txt")
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides["horizon"] = args.horizon

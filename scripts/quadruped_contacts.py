@@ -33,6 +33,8 @@ import time
 
 import numpy as np
 
+from mjx_infopower import outputs
+
 
 def self_pairs(m):
   """MJX's geom pairs (collision_driver.geom_pairs) without the floor: [(g1, g2)]."""
@@ -360,7 +362,9 @@ def main():
   p.add_argument("--image-size", type=int, default=64)
   p.add_argument("--modes", default="physics,env", help="bench: physics,env")
   p.add_argument("--out", default=None)
+  outputs.add_overwrite_flag(p)
   args = p.parse_args()
+  outputs.check_new(p, args, args.out)
   from mjx_infopower.envs import quadruped  # pylint: disable=g-import-not-at-top
   out = {"args": vars(args)}
   if "kinematic" in args.analyses:

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjx_infopower import outputs
 from mjx_infopower import distractors
 
 
@@ -86,7 +87,9 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--numpy-frames", type=int, default=2000)
     p.add_argument("--out", default=None, help="write results as JSON here")
+    outputs.add_overwrite_flag(p)
     args = p.parse_args(argv)
+    outputs.check_new(p, args, args.out)
 
     t = time.perf_counter()
     dist = distractors.make("procedural", image_size=args.image_size, num_videos=args.num_videos,
