@@ -25,8 +25,8 @@ import time
 import jax
 import jax.numpy as jnp
 
-from mjx_infopower import outputs
 from mjx_infopower import agents
+from mjx_infopower import outputs
 
 
 def random_batch(rng, seeds, batch, length, image, action_size):

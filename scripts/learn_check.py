@@ -24,8 +24,8 @@ import jax
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import agents  # noqa: E402
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower.train import cli, config, program  # noqa: E402
 from tests.test_train_fakes import FakeEnv  # noqa: E402
 

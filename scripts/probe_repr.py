@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_infopower import outputs
 from mjx_infopower import agents, envs
+from mjx_infopower import outputs
 from mjx_infopower.train import cli, rollout
 
 # The CPU small-run sizes (BENCHMARKS.md, "CPU small-scale"): about a quarter of the paper's.

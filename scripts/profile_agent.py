@@ -33,8 +33,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import agents  # noqa: E402
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower.agents import behavior, world_model  # noqa: E402
 from mjx_infopower.train import cli  # noqa: E402
 from scripts.bench_agent import random_batch  # noqa: E402

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_infopower import outputs
 from mjx_infopower import distractors
+from mjx_infopower import outputs
 
 
 def _scene(size: int):

@@ -21,6 +21,7 @@ import json
 import os
 import sys
 
+from mjx_infopower.train import cli
 from mjx_infopower.train import config as config_lib
 
 FIG5_TASKS = ("walker-walk", "cheetah-run", "hopper-stand", "finger-spin", "cartpole-balance_sparse",
@@ -113,7 +114,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--preset", choices=sorted(config_lib.PRESETS), default=None, help="base config for every run")
   parser.add_argument("--dry-run", action="store_true", help="list the runs and exit")
   parser.add_argument("--resume", action="store_true", help="resume runs whose dirs exist; skip finished ones")
-  from mjx_infopower.train import cli  # light: argparse and the config
   cli.add_fast_compile_argument(parser)
 
 
@@ -130,7 +130,7 @@ def main(args: argparse.Namespace) -> int:
           + (f" per_seed={cfg.per_seed}" if cfg.per_seed else ""))
   if args.dry_run:
     return 0
-  from mjx_infopower.train import checkpoint, cli, loop, plots  # heavy imports only when running
+  from mjx_infopower.train import checkpoint, loop, plots  # heavy imports only when running
   try:
     cli.apply_fast_compile(args)
     for run_name, _, cfg in runs:
