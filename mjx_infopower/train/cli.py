@@ -132,8 +132,12 @@ def apply_fast_compile(args: argparse.Namespace) -> None:
   flags = fast_compile_flags(os.environ.get("XLA_FLAGS", ""), args.preset, getattr(args, "fast_compile", None))
   if flags is None:
     return
-  from jax._src import xla_bridge
-  if xla_bridge.backends_are_initialized():
+  try:  # private API (jax 0.10): where it is missing, set the flags and trust the import order
+    from jax._src import xla_bridge
+    started = xla_bridge.backends_are_initialized()
+  except (ImportError, AttributeError):
+    started = False
+  if started:
     raise ValueError("--fast-compile: JAX's backends already started, XLA_FLAGS can no longer change")
   os.environ["XLA_FLAGS"] = flags
   print(f"[train] fast compile: XLA_FLAGS={flags!r} (--no-fast-compile for XLA's default)", flush=True)
