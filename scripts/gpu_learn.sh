@@ -6,10 +6,10 @@
 # once on the one GPU (each gets 1/N of its memory: XLA_PYTHON_CLIENT_MEM_FRACTION). A call
 # starts the runners that are not running (a run whose logdir exists resumes, a finished one is
 # skipped), watches for SECONDS, then copies the runs' metrics, curves and console logs to $OUT.
-# Carry [".whl", ".gpu_extra", ".gl"]. Env: STEPS (100000), SEEDS (4), EXTRA (more train flags).
+# Carry [".whl", ".gpu_extra"] (scripts/make_gpu_extra.sh). Env: STEPS (100000), SEEDS (4), EXTRA (more train flags).
 set -u
 budget=$1; shift
-[ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, GL libraries
+[ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, dm_control
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" runs/learn
 STEPS=${STEPS:-100000}; SEEDS=${SEEDS:-4}; EXTRA=${EXTRA:-}; PARALLEL=${PARALLEL:-}
 
@@ -22,7 +22,8 @@ start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing 
 for r in $*; do
   IFS=: read task variant dist <<< "\$r"
   d=runs/learn/\$task-\$variant-\$dist
-  [ -f \$d/summary.json ] && continue
+  # skip only a finished run: a run stopped early (SIGTERM, Ctrl-C) writes a summary too
+  python3 -c "import json,sys; sys.exit(not json.load(open('\$d/summary.json'))['finished'])" 2>/dev/null && continue
   res=""; [ -d \$d ] && res="--resume"
   python3 -m mjx_infopower.cli train --task \$task --variant \$variant --distractor \$dist \
     --seeds $SEEDS --env-steps $STEPS --logdir \$d \$res $EXTRA >> runs/learn/\$task-\$variant-\$dist.log 2>&1

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One lent-GPU call (<= 10 min): where the agent update's time goes (scripts/profile_agent.py),
 # f32 vs bf16, patch vs cuDNN convs, one seed vs 4 vmapped, with device traces summed by region.
-# Run with carry [".whl", ".gpu_extra", ".gl"]; results land in $OUT.
+# Run with carry [".whl", ".gpu_extra"]; results land in $OUT.
 set -u
 source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
