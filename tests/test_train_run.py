@@ -63,6 +63,14 @@ def _metrics(logdir):
   return [{k: v for k, v in r.items() if k not in loop.TIMING_KEYS} for r in recs]
 
 
+def test_resume_under_other_xla_flags_warns():
+  meta = {"xla_flags": "--xla_backend_optimization_level=0"}
+  assert checkpoint.flags_warning(meta, " --xla_backend_optimization_level=0 ") is None
+  assert checkpoint.flags_warning({}, "") is None                   # older checkpoints: no record
+  msg = checkpoint.flags_warning(meta, "")
+  assert "not bit for bit" in msg and "optimization_level=0" in msg
+
+
 def test_existing_logdir_is_refused(tmp_path):
   (tmp_path / "metrics.jsonl").write_text("precious\n")
   cfg = config.load("debug", **SMALL)

@@ -46,7 +46,7 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
   ckptr.close()
   if jax.process_index() == 0:
     meta = {"iteration": iteration, "env_steps": env_steps, "capacity": capacity,
-            "config": dataclasses.asdict(cfg)}
+            "config": dataclasses.asdict(cfg), "xla_flags": os.environ.get("XLA_FLAGS", "")}
     tmp = os.path.join(path, "meta.json.tmp")
     with open(tmp, "w") as f:
       json.dump(meta, f, indent=1, sort_keys=True)
@@ -54,6 +54,17 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
     for old in complete(logdir)[:-KEEP]:
       shutil.rmtree(old, ignore_errors=True)
   return path
+
+
+def flags_warning(meta: dict, xla_flags: str) -> str | None:
+  """A warning when the checkpoint was written under other XLA_FLAGS (e.g. --fast-compile's -O0):
+  the run resumes, but its floats will not match an uninterrupted run's bit for bit."""
+  saved = meta.get("xla_flags")
+  if saved is None or saved.split() == xla_flags.split():
+    return None
+  return (f"[train] warning: the checkpoint was written with XLA_FLAGS={saved!r}, this process has "
+          f"{xla_flags!r}: the resumed run continues, but not bit for bit as one uninterrupted run "
+          "(resume with the same --fast-compile setting for that)")
 
 
 def complete(logdir: str) -> list[str]:

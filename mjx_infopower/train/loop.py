@@ -134,6 +134,9 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   if resume:
     path, meta = checkpoint.latest(logdir)
     checkpoint.check_config(meta, cfg, path, cfg.capacity(L))
+    warning = checkpoint.flags_warning(meta, os.environ.get("XLA_FLAGS", ""))
+    if warning and main:
+      print(warning, flush=True)
     state = checkpoint.restore(path, abstract)
     start = int(meta["iteration"])
     purge = int(meta["env_steps"]) + 1
