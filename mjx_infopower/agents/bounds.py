@@ -19,16 +19,10 @@ estimate of I per sample (a mean over the N rows), in nats.
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from mjx_infopower.agents import dists
-
-# log(2 pi) rounded to float32 (the value jnp.log gave), without touching a JAX backend at import
-_LOG_2PI = float(np.float32(math.log(2.0 * math.pi)))
 
 
 def _check_scores(scores):
@@ -62,7 +56,7 @@ def ba_log_likelihood(target, mean):
   target, mean = jnp.asarray(target, jnp.float32), jnp.asarray(mean, jnp.float32)
   assert target.shape == mean.shape, (target.shape, mean.shape)
   d = target.shape[-3] * target.shape[-2] * target.shape[-1]
-  return -0.5 * jnp.sum((target - mean) ** 2, axis=(-3, -2, -1)) - 0.5 * d * _LOG_2PI
+  return -0.5 * jnp.sum((target - mean) ** 2, axis=(-3, -2, -1)) - 0.5 * d * dists.LOG_2PI
 
 
 def kl_free_nats(kl, free_nats):

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 # log(2 pi) rounded to float32 (the value jnp.log gave), without touching a JAX backend at import
-_LOG_2PI = float(np.float32(math.log(2.0 * math.pi)))
+LOG_2PI = float(np.float32(math.log(2.0 * math.pi)))
 
 
 def _f32(*xs):
@@ -24,13 +24,13 @@ def gaussian_log_prob(x, mean, std):
   """log N(x; mean, diag(std^2)), summed over the last axis."""
   x, mean, std = _f32(x, mean, std)
   z = (x - mean) / std
-  return jnp.sum(-0.5 * z * z - jnp.log(std) - 0.5 * _LOG_2PI, axis=-1)
+  return jnp.sum(-0.5 * z * z - jnp.log(std) - 0.5 * LOG_2PI, axis=-1)
 
 
 def gaussian_entropy(std):
   """Entropy of a diagonal Gaussian, summed over the last axis: sum 0.5 log(2 pi e std^2)."""
   (std,) = _f32(std)
-  return jnp.sum(0.5 * (_LOG_2PI + 1.0) + jnp.log(std), axis=-1)
+  return jnp.sum(0.5 * (LOG_2PI + 1.0) + jnp.log(std), axis=-1)
 
 
 def gaussian_kl(mean_q, std_q, mean_p, std_p):

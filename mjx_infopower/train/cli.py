@@ -143,6 +143,10 @@ def apply_fast_compile(args: argparse.Namespace) -> None:
   print(f"[train] fast compile: XLA_FLAGS={flags!r} (--no-fast-compile for XLA's default)", flush=True)
 
 
+# What a bad config, logdir or checkpoint raises: printed as one line with exit status 2 (train, sweep)
+USER_ERRORS = (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError)
+
+
 def main(args: argparse.Namespace) -> int:
   from mjx_infopower.train import loop  # heavy imports only when running
 
@@ -153,7 +157,7 @@ def main(args: argparse.Namespace) -> int:
       return 0
     apply_fast_compile(args)
     loop.run(cfg, args.logdir, resume=args.resume)
-  except (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError) as e:
+  except USER_ERRORS as e:
     print(f"mjx-infopower train: error: {e}", file=sys.stderr)
     return 2
   return 0

@@ -130,7 +130,7 @@ def main(args: argparse.Namespace) -> int:
           + (f" per_seed={cfg.per_seed}" if cfg.per_seed else ""))
   if args.dry_run:
     return 0
-  from mjx_infopower.train import checkpoint, loop, plots  # heavy imports only when running
+  from mjx_infopower.train import loop, plots  # heavy imports only when running
   try:
     cli.apply_fast_compile(args)
     for run_name, _, cfg in runs:
@@ -138,7 +138,7 @@ def main(args: argparse.Namespace) -> int:
       action = run_action(logdir, args.resume)
       if action != "skip":
         loop.run(cfg, logdir, resume=action == "resume")
-  except (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError) as e:
+  except cli.USER_ERRORS as e:
     print(f"mjx-infopower sweep: error: {e}", file=sys.stderr)
     return 2
   sw = SWEEPS[args.sweep]
