@@ -1,4 +1,4 @@
-"""`mjx-infopower` command line: `render`, `train`, `sweep`.
+"""`mjx-infopower` command line: `render`, `train`, `sweep`, `eval`.
 
 Each subcommand's arguments are defined next to the code it runs (envs/preview.py, train/cli.py);
 this file only dispatches, so there is one source of truth per flag.
@@ -15,6 +15,7 @@ _COMMANDS = {
     "render": ("mjx_infopower.envs.preview", "write a video and a PNG grid of what the agent sees"),
     "train": ("mjx_infopower.train.cli", "train agents (seeds vmapped in one program)"),
     "sweep": ("mjx_infopower.train.sweeps", "run one of the paper's experiments as a sweep"),
+    "eval": ("mjx_infopower.train.eval_cli", "evaluate a run's checkpoint, under its own or other distractors"),
 }
 
 

@@ -125,3 +125,21 @@ def restore(path: str, abstract_state):
   if got != want:
     raise CheckpointError(f"checkpoint {path} holds a different state structure than this program")
   return state
+
+
+def restore_fields(path: str, abstract_fields: dict) -> dict:
+  """Only some top-level fields of the saved state, {field: value}, laid out like
+  `abstract_fields` ({field: tree of ShapeDtypeStructs}); the rest (the replay) is not read.
+  Orbax's partial restore; CheckpointError as `restore`."""
+  item = dict(abstract_fields)
+  try:
+    state = ocp.PyTreeCheckpointer().restore(
+        os.path.join(path, "state"),
+        args=ocp.args.PyTreeRestore(item=item, restore_args=ocp.checkpoint_utils.construct_restore_args(item),
+                                    partial_restore=True))
+  except Exception as e:  # as in restore: many error types for truncated or foreign files
+    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible with this program "
+                          f"(restore failed: {type(e).__name__}: {str(e)[:500]})") from e
+  if jax.tree.structure(state) != jax.tree.structure(item):
+    raise CheckpointError(f"checkpoint {path} holds a different state structure than this program")
+  return state

@@ -35,8 +35,10 @@ def sim_indices(n_frames: int, n_points: int) -> np.ndarray:
   return np.unique(np.linspace(0, n_frames - 1, n).round().astype(np.int32))
 
 
-def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int) -> dict:
-  """Returns dict of scalars `eval/return`, `sim`, and `frames` uint8 [L+1, H, W, 3]."""
+def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int,
+             per_episode: bool = False) -> dict:
+  """Returns dict of scalars `eval/return`, `sim`, and `frames` uint8 [L+1, H, W, 3]; with
+  `per_episode` also `eval/episode_returns` [eval_episodes]."""
   def act(carry, obs, prev_action, first, key):
     return agent.act(params, carry, obs, prev_action, first, key, explore=False)
 
@@ -51,8 +53,12 @@ def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int) -> dict
   states = similarity.state_features(ep["qpos"][idx], qvel)                          # [n, S]
   lat = latents[idx].astype(jnp.float32)                                             # [n, D]
   c = float(cfg.sim_c) if cfg.sim_c > 0 else None
-  return {
-      "eval/return": traj["reward"].sum(axis=1).mean(),
+  returns = traj["reward"].sum(axis=1)
+  out = {
+      "eval/return": returns.mean(),
       "sim": similarity.behavioural_similarity(lat, states, c),
       "frames": ep["obs"],
   }
+  if per_episode:
+    out["eval/episode_returns"] = returns
+  return out

@@ -29,7 +29,7 @@ from mjx_infopower.train import evaluate
 from mjx_infopower.train import replay
 from mjx_infopower.train import rollout as rollout_lib
 
-_EVAL_SALT = 0x5EED  # fold_in constant for evaluation keys
+EVAL_SALT = 0x5EED  # fold_in constant for evaluation keys
 
 
 @flax.struct.dataclass
@@ -156,7 +156,7 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
 
   def eval_fn(state: RunState):
     return evaluate.evaluate(cfg, eval_env, agent, state.agent.params,
-                             jax.random.fold_in(state.rng, _EVAL_SALT), state.level, L)
+                             jax.random.fold_in(state.rng, EVAL_SALT), state.level, L)
 
   def updates_fn(state: RunState):
     rng, k_upd = jax.random.split(state.rng)

@@ -1,0 +1,94 @@
+"""`mjx-infopower eval` on a fake-env run: reproduces the run's own last evaluation from its
+checkpoint, evaluates under other settings without touching the run, refuses to overwrite, and
+names a missing checkpoint."""
+import argparse
+import json
+import os
+
+import pytest
+
+from mjx_infopower.train import config
+from mjx_infopower.train import eval_cli
+from mjx_infopower.train import logs
+from mjx_infopower.train import loop
+from tests.test_train_run import SMALL, _factories
+
+
+def _args(*argv):
+  p = argparse.ArgumentParser()
+  eval_cli.add_arguments(p)
+  return p.parse_args(list(argv))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+  logdir = str(tmp_path_factory.mktemp("evalrun") / "run")
+  loop.run(config.load("debug", **{**SMALL, "video": False}), logdir, **_factories())
+  return logdir
+
+
+def _snapshot(logdir):
+  out = {}
+  for dirpath, _, files in os.walk(logdir):
+    if os.path.basename(dirpath) == "evals":
+      continue
+    for name in files:
+      with open(os.path.join(dirpath, name), "rb") as f:
+        out[os.path.join(dirpath, name)] = f.read()
+  return out
+
+
+def test_eval_reproduces_the_runs_last_evaluation(run_dir, capsys):
+  before = _snapshot(run_dir)
+  assert eval_cli.main(_args("--logdir", run_dir), **_factories()) == 0
+  name = "iter_00000005_none_test_1ep.json"   # SMALL: 5 iterations; the debug preset's distractor
+  with open(os.path.join(run_dir, "evals", name)) as f:
+    res = json.load(f)
+  last = [r for r in logs.read_metrics(run_dir) if r["iteration"] == res["iteration"]]
+  assert [r["seed"] for r in last] == [p["seed"] for p in res["per_seed"]] == [0, 1]
+  for rec, got in zip(last, res["per_seed"]):
+    assert got["eval/return"] == pytest.approx(rec["eval/return"], rel=1e-5, abs=1e-5)
+    assert got["sim"] == pytest.approx(rec["sim"], rel=1e-5, abs=1e-5)
+    assert got["episode_returns"] == pytest.approx([got["eval/return"]])
+  assert os.path.exists(os.path.join(run_dir, "evals", name[:-5] + ".mp4"))
+  assert "mean return" in capsys.readouterr().out
+  assert _snapshot(run_dir) == before      # the run's own files are untouched
+
+  # the same output again is refused, naming it; --overwrite replaces it
+  assert eval_cli.main(_args("--logdir", run_dir), **_factories()) == 2
+  assert "already exists" in capsys.readouterr().err
+  assert eval_cli.main(_args("--logdir", run_dir, "--overwrite", "--no-video"), **_factories()) == 0
+
+
+def test_eval_under_other_settings(run_dir):
+  out = os.path.join(os.path.dirname(run_dir), "l1.json")
+  # the fake env draws level/3 brightness, so a lower level is a different observation
+  assert eval_cli.main(_args("--logdir", run_dir, "--level", "1", "--episodes", "3", "--eval-seed", "7",
+                             "--checkpoint", "4", "--distractor", "natural", "--out", out, "--no-video"), **_factories()) == 0
+  with open(out) as f:
+    res = json.load(f)
+  assert res["iteration"] == 4 and res["evaluated_with"]["levels"] == [1, 1]
+  assert res["evaluated_with"]["distractor"] == "natural" and res["trained_with"]["distractor"] == "none"
+  assert res["evaluated_with"]["episodes"] == 3 and res["evaluated_with"]["eval_seed"] == 7
+  for p in res["per_seed"]:
+    assert len(p["episode_returns"]) == 3
+    assert p["eval/return"] == pytest.approx(sum(p["episode_returns"]) / 3, rel=1e-5)
+  assert not os.path.exists(out[:-5] + ".mp4")
+  # the same keys at the run's level 3: other observations, so other latents and actions
+  out3 = os.path.join(os.path.dirname(run_dir), "l3.json")
+  assert eval_cli.main(_args("--logdir", run_dir, "--level", "3", "--episodes", "3", "--eval-seed", "7",
+                             "--checkpoint", "4", "--distractor", "natural", "--out", out3, "--no-video"),
+                       **_factories()) == 0
+  with open(out3) as f:
+    res3 = json.load(f)
+  assert [p["episode_returns"] for p in res3["per_seed"]] != [p["episode_returns"] for p in res["per_seed"]]
+
+
+def test_eval_errors_name_the_problem(run_dir, tmp_path, capsys):
+  assert eval_cli.main(_args("--logdir", run_dir, "--checkpoint", "3"), **_factories()) == 2
+  err = capsys.readouterr().err
+  assert "no complete checkpoint of iteration 3" in err and "[4, 5]" in err
+  assert eval_cli.main(_args("--logdir", str(tmp_path / "nope")), **_factories()) == 2
+  assert "does not exist" in capsys.readouterr().err
+  assert eval_cli.main(_args("--logdir", run_dir, "--level", "5"), **_factories()) == 2
+  assert "level" in capsys.readouterr().err
