@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
-# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4) with carry
+# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the most
+# valuable pieces of 1 and 3 in one call) with carry
 # [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
@@ -29,15 +30,21 @@ case "${1:-1}" in
   ;;
 3)
   # The agent at 8 seeds (issue 3): the encoder gradient with the strided vs the space-to-depth
-  # patches (prediction: s2d 10-25% faster; if so, make it the default), then a device trace of
-  # the whole update by kernel (profile_agent.py also writes the optimised HLO next to the JSON).
-  timeout 120 python3 scripts/profile_agent.py --seeds 8 --parts encoder --conv-impl patches,s2d \
+  # patches (prediction: s2d 10-25% faster; if so, make it the default) vs cuDNN's convs looped
+  # over seeds (seedloop: 2.7x less memory traffic than patches by XLA's count on CPU, where it is
+  # 1.3x slower; prediction on the GPU: faster than both if cuDNN runs these shapes near its
+  # usual speed), then a device trace of the whole update by kernel (profile_agent.py also
+  # writes the optimised HLO next to the JSON).
+  timeout 150 python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
     --out "$OUT/prof_s8_enc.json"
+  # the whole update at 8 seeds with each encoder form (the sixth session's f32 patches: 131 ms)
+  timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
+    --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"
   timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
     --out "$OUT/prof_s8.json"
-  # the fastest settings known so far together (bf16 12-20%, unroll 5 17% at one seed; s2d unmeasured)
+  # the fastest settings known so far together (bf16 12-20%, unroll 5 17% at one seed)
   timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 16 \
-    --unroll 5 --conv-impl s2d --out "$OUT/agent_best.json"
+    --unroll 5 --conv-impl s2d,seedloop --out "$OUT/agent_best.json"
   timeout 200 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
   ;;
 4)
@@ -47,5 +54,15 @@ case "${1:-1}" in
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 8 \
     --distractor natural --repeats 2 --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' \
     --out "$OUT/train_bf16_u5.json"
+  ;;
+5)
+  # One call only (a session whose device time allows one): the issue 2 target still unmeasured,
+  # the kernels' GPU tests, and the issue 3 lever to decide on (patches vs seedloop at 8 seeds)
+  timeout 130 $B --tasks cartpole-balance_sparse --batch-sizes 8192 --out "$OUT/env_cartpole_8192.json"
+  JAX_PLATFORMS=cuda timeout 110 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line
+  timeout 150 python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
+    --out "$OUT/prof_s8_enc.json"
+  timeout 190 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
+    --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"
   ;;
 esac

@@ -40,7 +40,7 @@ def test_patch_conv_gradients_and_vmap_over_weights_match(fold_bias):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("impl", ["patches", "s2d"])
+@pytest.mark.parametrize("impl", ["patches", "s2d", "seedloop"])
 def test_encoder_impls_share_params_and_agree(impl):
   obs = jax.random.randint(jax.random.PRNGKey(2), (2, 3, 32, 32, 3), 0, 256).astype(jnp.uint8)
   lax_enc = networks.Encoder((8, 16, 16), conv_impl="lax")
@@ -66,6 +66,47 @@ def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
   g_fast = jax.vmap(jax.grad(loss(fast), argnums=(0, 1)))(params, x)
   for a, b in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_fast)):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("hw,c,o,stride", [((31, 31), 4, 6, (2, 2)), ((14, 9), 6, 3, (2, 2)),
+                                           ((9, 8), 2, 5, (1, 2))])
+def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride):
+  """seedloop_conv's vmap rules (a loop over per-seed weights; shared weights folded into the
+  batch) and its custom VJP against nn.Conv on fresh random inputs: values and gradients (input,
+  kernel, bias) under vmap over seeds of vmap over groups sharing their seed's weights, and the
+  same without the outer vmap."""
+  kx, kp, kb, kc = jax.random.split(jax.random.PRNGKey(hw[0] * 11 + c), 4)
+  x = jax.random.normal(kx, (2, 3, 2) + hw + (c,))                 # [seeds, groups, N, H, W, C]
+  ref = nn.Conv(o, (4, 4), strides=stride, padding="VALID")
+  params = jax.vmap(ref.init)(jax.random.split(kp, 2), x[:, 0])
+  params["params"]["bias"] = jax.random.normal(kb, (2, o))
+  fast = conv.SeedLoopConv(o, (4, 4), stride)
+  groups = lambda m: jax.vmap(m.apply, (None, 0))                  # one seed, its groups
+  cot = jax.random.normal(kc, jax.vmap(groups(ref))(params, x).shape)
+
+  def loss(m):
+    return lambda p, xs, cs: jnp.sum(groups(m)(p, xs) * cs + jnp.tanh(groups(m)(p, xs)) ** 2)
+  np.testing.assert_allclose(jax.vmap(groups(fast))(params, x), jax.vmap(groups(ref))(params, x),
+                             rtol=1e-5, atol=1e-5)
+  grad = lambda m: jax.grad(loss(m), argnums=(0, 1))
+  one = lambda tree: jax.tree.map(lambda a: a[0], tree)
+  for got, want in [(jax.vmap(grad(fast))(params, x, cot), jax.vmap(grad(ref))(params, x, cot)),
+                    (grad(fast)(one(params), x[0], cot[0]), grad(ref)(one(params), x[0], cot[0]))]:
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+      np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_seedloop_conv_loops_over_seeds_instead_of_grouping():
+  """The point of the form: under vmap over per-seed weights the gradient program has one plain
+  convolution per seed and op (forward, input gradient, weight gradient), none grouped."""
+  x = jax.random.normal(jax.random.PRNGKey(0), (3, 2, 12, 12, 2))
+  fast = conv.SeedLoopConv(4, (4, 4), (2, 2))
+  params = jax.vmap(fast.init)(jax.random.split(jax.random.PRNGKey(1), 3), x)
+  loss = lambda p, xi: jnp.sum(jnp.tanh(fast.apply(p, xi)) ** 2)
+  hlo = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1)))).lower(params, x).compile().as_text()
+  convs = [line for line in hlo.splitlines() if " convolution(" in line]
+  assert len(convs) == 3 * 3, convs     # the linear ops' unused forward convs are gone
+  assert not any("group_count" in line for line in convs), convs
 
 
 def test_space_to_depth_conv_needs_an_even_kernel():

@@ -43,7 +43,7 @@ from typing import Optional
 
 OBS_BOUNDS = ("nwj", "nce", "ba", "none")
 DTYPES = ("float32", "bfloat16")
-CONV_IMPLS = ("patches", "s2d", "lax")
+CONV_IMPLS = ("patches", "s2d", "seedloop", "lax")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,7 +109,9 @@ class AgentConfig:
   conv_impl: str = "patches"      # encoder convs and decoder transposed convs: "patches" (slices
                                   # + matmul, fast under seed vmap; agents/conv.py) | "s2d"
                                   # (the encoder's patches from contiguous space-to-depth
-                                  # slices, decoder as "patches") | "lax" (nn.Conv /
+                                  # slices, decoder as "patches") | "seedloop" (the
+                                  # encoder's library convs looped over seeds under vmap,
+                                  # conv.seedloop_conv; decoder as "patches") | "lax" (nn.Conv /
                                   # nn.ConvTranspose, the reference)
 
   def __post_init__(self):

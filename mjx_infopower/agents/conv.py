@@ -25,6 +25,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import custom_batching
 
 
 def extract_patches(x: jax.Array, kernel: tuple[int, int], stride: tuple[int, int],
@@ -131,6 +132,101 @@ class PatchConv(_PatchConvBase):
     if self.fold_bias:
       return conv2d_patches_bias(x, kernel, bias, tuple(self.strides))
     return conv2d_patches(x, kernel, tuple(self.strides)) + bias
+
+
+# --- the conv as one library conv per seed: a vmap rule that loops instead of grouping -----------
+#
+# Under `vmap` over per-seed weights, lax.conv_general_dilated becomes one grouped convolution
+# (feature_group_count = seeds), the form cuDNN ran slowly (module docstring). `seedloop_conv`
+# keeps the library conv (cuDNN's implicit GEMM on a GPU, which never writes patches) and changes
+# only its batching: where the weights carry a vmapped axis, the rule runs one plain conv per
+# index of that axis (a fully unrolled scan up to _UNROLL_MAX seeds, a rolled one beyond); where
+# only the input does (e.g. one agent's weights over many envs), it folds that axis into the
+# conv's batch. The backward pass (custom_vjp) is two more such ops, the input gradient (a
+# transposed conv) and the weight + bias gradient, so vmap(grad(...)) loops the same way.
+
+_DN = ("NHWC", "HWIO", "NHWC")
+_UNROLL_MAX = 32
+
+
+def _conv_plain(x, kernel, strides):
+  return jax.lax.conv_general_dilated(x, kernel, strides, "VALID", dimension_numbers=_DN)
+
+
+def _looping(fn, foldable):
+  """fn(*args) -> array, as a custom_vmap whose rule loops over the vmapped axis, or folds it
+  into axis 0 of args[0] (and of the output) when `foldable(in_batched)`. The rule calls the
+  custom_vmap function itself, so vmaps outside it apply their own rule in turn."""
+  op = custom_batching.custom_vmap(fn)
+
+  @op.def_vmap
+  def rule(axis_size, in_batched, *args):
+    if foldable(in_batched):
+      x = args[0]
+      y = op(x.reshape((-1,) + x.shape[2:]), *args[1:])
+      return y.reshape((axis_size, -1) + y.shape[1:]), True
+    args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched)]
+    unroll = True if axis_size <= _UNROLL_MAX else 8
+    _, ys = jax.lax.scan(lambda c, a: (c, op(*a)), None, args, unroll=unroll)
+    return ys, True
+  return op
+
+
+@functools.lru_cache(maxsize=None)
+def _seedloop_ops(strides, in_hw, kernel_shape):
+  """(forward, input gradient, weight + bias gradient) for one layer's static shapes."""
+  h, w = in_hw
+
+  def forward(x, kernel, bias):
+    return _conv_plain(x, kernel, strides) + bias
+
+  def grad_x(g, kernel):
+    x0 = jnp.zeros((g.shape[0], h, w, kernel_shape[2]), g.dtype)
+    return jax.vjp(lambda x: _conv_plain(x, kernel, strides), x0)[1](g)[0]   # linear: x0 unused
+
+  def grad_w(x, g):
+    k0 = jnp.zeros(kernel_shape, x.dtype)
+    dk = jax.vjp(lambda k: _conv_plain(x, k, strides), k0)[1](g)[0]
+    return jnp.concatenate([dk.reshape(-1), jnp.sum(g, axis=(0, 1, 2)).astype(dk.dtype)])
+
+  weights_shared = lambda b: b[0] and not any(b[1:])   # input batched, weights not: fold
+  return (_looping(forward, weights_shared), _looping(grad_x, weights_shared),
+          _looping(grad_w, lambda b: False))
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def seedloop_conv(x: jax.Array, kernel: jax.Array, bias: jax.Array, strides: tuple[int, int]) -> jax.Array:
+  """VALID NHWC conv of x [N, H, W, C] with kernel [kh, kw, C, O] plus bias [O] (the same values
+  as nn.Conv), batched by looping over per-seed weights rather than grouping (see above)."""
+  fwd, _, _ = _seedloop_ops(tuple(strides), x.shape[1:3], kernel.shape)
+  return fwd(x, kernel, bias)
+
+
+def _seedloop_fwd(x, kernel, bias, strides):
+  return seedloop_conv(x, kernel, bias, strides), (x, kernel)
+
+
+def _seedloop_bwd(strides, res, g):
+  x, kernel = res
+  _, grad_x, grad_w = _seedloop_ops(tuple(strides), x.shape[1:3], kernel.shape)
+  flat = grad_w(x, g)
+  n = int(np.prod(kernel.shape))
+  return grad_x(g, kernel), flat[:n].reshape(kernel.shape), flat[n:]
+
+
+seedloop_conv.defvjp(_seedloop_fwd, _seedloop_bwd)
+
+
+class SeedLoopConv(_PatchConvBase):
+  """Drop-in for `nn.Conv(features, kernel_size, strides, padding="VALID")` on [N, H, W, C]
+  inputs (same params) by seedloop_conv: the library conv, looped over seeds under vmap."""
+
+  @nn.compact
+  def __call__(self, x):
+    x, kernel, bias = self._params(x)
+    if x.ndim != 4:
+      raise ValueError(f"SeedLoopConv takes [N, H, W, C] inputs, got {x.shape}")
+    return seedloop_conv(x, kernel, bias, tuple(self.strides))
 
 
 # --- transposed convolution: sub-pixel (phase) decomposition + matmul ---------------------------

@@ -58,7 +58,8 @@ class Encoder(nn.Module):
   kernel: int = 4
   dtype: Dtype = jnp.float32
   conv_impl: str = "patches"   # "patches" / "s2d": agents/conv.PatchConv (same params), strided
-                               # or space-to-depth slices; "lax": nn.Conv
+                               # or space-to-depth slices; "seedloop": conv.SeedLoopConv (the
+                               # library conv, one per seed under vmap); "lax": nn.Conv
 
   @nn.compact
   def __call__(self, obs):
@@ -69,6 +70,8 @@ class Encoder(nn.Module):
       if self.conv_impl in ("patches", "s2d"):
         layer = conv.PatchConv(c, k, strides=(2, 2), dtype=self.dtype, s2d=self.conv_impl == "s2d",
                                name=f"Conv_{i}")
+      elif self.conv_impl == "seedloop":
+        layer = conv.SeedLoopConv(c, k, strides=(2, 2), dtype=self.dtype, name=f"Conv_{i}")
       else:
         layer = nn.Conv(c, k, strides=(2, 2), padding="VALID", dtype=self.dtype, name=f"Conv_{i}")
       x = nn.relu(layer(x))
@@ -83,8 +86,9 @@ class Decoder(nn.Module):
   channels: Sequence[int] = (32, 64, 128, 256)
   kernel: int = 4
   dtype: Dtype = jnp.float32
-  conv_impl: str = "patches"   # "patches": agents/conv.PatchConvTranspose (same params); "lax":
-                               # nn.ConvTranspose (a grouped conv under vmap over seeds' weights)
+  conv_impl: str = "patches"   # "patches" (also for "s2d", "seedloop"): conv.PatchConvTranspose
+                               # (same params); "lax": nn.ConvTranspose (a grouped conv under
+                               # vmap over seeds' weights)
 
   @nn.compact
   def __call__(self, feat):
@@ -100,7 +104,7 @@ class Decoder(nn.Module):
     outs = list(self.channels[:-1])[::-1] + [3]
     for i, c in enumerate(outs):
       # names as flax auto-named the nn.ConvTranspose layers, so both impls share one param tree
-      if self.conv_impl in ("patches", "s2d"):
+      if self.conv_impl in ("patches", "s2d", "seedloop"):
         layer = conv.PatchConvTranspose(c, k, strides=(2, 2), dtype=self.dtype,
                                         name=f"ConvTranspose_{i}")
       else:
