@@ -68,19 +68,21 @@ def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("hw,c,o,stride", [((31, 31), 4, 6, (2, 2)), ((14, 9), 6, 3, (2, 2)),
-                                           ((9, 8), 2, 5, (1, 2))])
-def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride):
+@pytest.mark.parametrize("hw,c,o,stride,transpose", [
+    ((31, 31), 4, 6, (2, 2), False), ((14, 9), 6, 3, (2, 2), False), ((9, 8), 2, 5, (1, 2), False),
+    ((4, 4), 6, 4, (2, 2), True), ((5, 3), 3, 2, (2, 1), True)])
+def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride, transpose):
   """seedloop_conv's vmap rules (a loop over per-seed weights; shared weights folded into the
-  batch) and its custom VJP against nn.Conv on fresh random inputs: values and gradients (input,
-  kernel, bias) under vmap over seeds of vmap over groups sharing their seed's weights, and the
-  same without the outer vmap."""
+  batch) and its custom VJP against nn.Conv / nn.ConvTranspose on fresh random inputs: values and
+  gradients (input, kernel, bias) under vmap over seeds of vmap over groups sharing their seed's
+  weights, and the same without the outer vmap."""
   kx, kp, kb, kc = jax.random.split(jax.random.PRNGKey(hw[0] * 11 + c), 4)
   x = jax.random.normal(kx, (2, 3, 2) + hw + (c,))                 # [seeds, groups, N, H, W, C]
-  ref = nn.Conv(o, (4, 4), strides=stride, padding="VALID")
+  ref = (nn.ConvTranspose(o, (4, 4), strides=stride, padding="SAME") if transpose
+         else nn.Conv(o, (4, 4), strides=stride, padding="VALID"))
   params = jax.vmap(ref.init)(jax.random.split(kp, 2), x[:, 0])
   params["params"]["bias"] = jax.random.normal(kb, (2, o))
-  fast = conv.SeedLoopConv(o, (4, 4), stride)
+  fast = conv.SeedLoopConv(o, (4, 4), stride, transpose=transpose)
   groups = lambda m: jax.vmap(m.apply, (None, 0))                  # one seed, its groups
   cot = jax.random.normal(kc, jax.vmap(groups(ref))(params, x).shape)
 
@@ -174,10 +176,11 @@ def test_patch_conv_transpose_gradients_and_vmap_over_weights_match(form):
   assert "convolution" not in hlo and "dot_general" in hlo
 
 
-def test_decoder_impls_share_params_and_agree():
+@pytest.mark.parametrize("impl", ["patches", "seedloop"])
+def test_decoder_impls_share_params_and_agree(impl):
   feat = jax.random.normal(jax.random.PRNGKey(4), (2, 3, 10))
   lax_dec = networks.Decoder((32, 32), (8, 16, 16), conv_impl="lax")
-  fast_dec = networks.Decoder((32, 32), (8, 16, 16), conv_impl="patches")
+  fast_dec = networks.Decoder((32, 32), (8, 16, 16), conv_impl=impl)
   params = lax_dec.init(jax.random.PRNGKey(5), feat)
   params = jax.tree.map(lambda p: p + 0.05 * jax.random.normal(jax.random.PRNGKey(6), p.shape), params)
   assert jax.tree.map(jnp.shape, fast_dec.init(jax.random.PRNGKey(5), feat)) == jax.tree.map(

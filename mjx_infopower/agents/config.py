@@ -110,8 +110,8 @@ class AgentConfig:
                                   # + matmul, fast under seed vmap; agents/conv.py) | "s2d"
                                   # (the encoder's patches from contiguous space-to-depth
                                   # slices, decoder as "patches") | "seedloop" (the
-                                  # encoder's library convs looped over seeds under vmap,
-                                  # conv.seedloop_conv; decoder as "patches") | "lax" (nn.Conv /
+                                  # library convs, transposed ones too, looped over seeds
+                                  # under vmap: conv.seedloop_conv) | "lax" (nn.Conv /
                                   # nn.ConvTranspose, the reference)
 
   def __post_init__(self):

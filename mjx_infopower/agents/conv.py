@@ -136,8 +136,9 @@ class PatchConv(_PatchConvBase):
 
 # --- the conv as one library conv per seed: a vmap rule that loops instead of grouping -----------
 #
-# Under `vmap` over per-seed weights, lax.conv_general_dilated becomes one grouped convolution
-# (feature_group_count = seeds), the form cuDNN ran slowly (module docstring). `seedloop_conv`
+# Under `vmap` over per-seed weights, lax.conv_general_dilated (and lax.conv_transpose, the
+# decoder's) becomes one grouped convolution (feature_group_count = seeds), the form cuDNN ran
+# slowly (module docstring). `seedloop_conv`
 # keeps the library conv (cuDNN's implicit GEMM on a GPU, which never writes patches) and changes
 # only its batching: where the weights carry a vmapped axis, the rule runs one plain conv per
 # index of that axis (a fully unrolled scan up to _UNROLL_MAX seeds, a rolled one beyond); where
@@ -149,7 +150,10 @@ _DN = ("NHWC", "HWIO", "NHWC")
 _UNROLL_MAX = 32
 
 
-def _conv_plain(x, kernel, strides):
+def _conv_plain(x, kernel, strides, transpose=False):
+  """nn.Conv's VALID conv, or (transpose) nn.ConvTranspose's SAME lax.conv_transpose, no bias."""
+  if transpose:
+    return jax.lax.conv_transpose(x, kernel, strides, "SAME", dimension_numbers=_DN)
   return jax.lax.conv_general_dilated(x, kernel, strides, "VALID", dimension_numbers=_DN)
 
 
@@ -173,20 +177,20 @@ def _looping(fn, foldable):
 
 
 @functools.lru_cache(maxsize=None)
-def _seedloop_ops(strides, in_hw, kernel_shape):
+def _seedloop_ops(transpose, strides, in_hw, kernel_shape):
   """(forward, input gradient, weight + bias gradient) for one layer's static shapes."""
   h, w = in_hw
+  plain = functools.partial(_conv_plain, strides=strides, transpose=transpose)
 
   def forward(x, kernel, bias):
-    return _conv_plain(x, kernel, strides) + bias
+    return plain(x, kernel) + bias
 
   def grad_x(g, kernel):
     x0 = jnp.zeros((g.shape[0], h, w, kernel_shape[2]), g.dtype)
-    return jax.vjp(lambda x: _conv_plain(x, kernel, strides), x0)[1](g)[0]   # linear: x0 unused
+    return jax.vjp(lambda x: plain(x, kernel), x0)[1](g)[0]      # linear in x: x0 is unused
 
   def grad_w(x, g):
-    k0 = jnp.zeros(kernel_shape, x.dtype)
-    dk = jax.vjp(lambda k: _conv_plain(x, k, strides), k0)[1](g)[0]
+    dk = jax.vjp(lambda k: plain(x, k), jnp.zeros(kernel_shape, x.dtype))[1](g)[0]
     return jnp.concatenate([dk.reshape(-1), jnp.sum(g, axis=(0, 1, 2)).astype(dk.dtype)])
 
   weights_shared = lambda b: b[0] and not any(b[1:])   # input batched, weights not: fold
@@ -194,21 +198,23 @@ def _seedloop_ops(strides, in_hw, kernel_shape):
           _looping(grad_w, lambda b: False))
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
-def seedloop_conv(x: jax.Array, kernel: jax.Array, bias: jax.Array, strides: tuple[int, int]) -> jax.Array:
-  """VALID NHWC conv of x [N, H, W, C] with kernel [kh, kw, C, O] plus bias [O] (the same values
-  as nn.Conv), batched by looping over per-seed weights rather than grouping (see above)."""
-  fwd, _, _ = _seedloop_ops(tuple(strides), x.shape[1:3], kernel.shape)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def seedloop_conv(x: jax.Array, kernel: jax.Array, bias: jax.Array, strides: tuple[int, int],
+                  transpose: bool = False) -> jax.Array:
+  """VALID NHWC conv of x [N, H, W, C] with kernel [kh, kw, C, O] plus bias [O] (nn.Conv's
+  values), or with `transpose` nn.ConvTranspose's (SAME, kernel not flipped), batched by looping
+  over per-seed weights rather than grouping (see above)."""
+  fwd, _, _ = _seedloop_ops(transpose, tuple(strides), x.shape[1:3], kernel.shape)
   return fwd(x, kernel, bias)
 
 
-def _seedloop_fwd(x, kernel, bias, strides):
-  return seedloop_conv(x, kernel, bias, strides), (x, kernel)
+def _seedloop_fwd(x, kernel, bias, strides, transpose):
+  return seedloop_conv(x, kernel, bias, strides, transpose), (x, kernel)
 
 
-def _seedloop_bwd(strides, res, g):
+def _seedloop_bwd(strides, transpose, res, g):
   x, kernel = res
-  _, grad_x, grad_w = _seedloop_ops(tuple(strides), x.shape[1:3], kernel.shape)
+  _, grad_x, grad_w = _seedloop_ops(transpose, tuple(strides), x.shape[1:3], kernel.shape)
   flat = grad_w(x, g)
   n = int(np.prod(kernel.shape))
   return grad_x(g, kernel), flat[:n].reshape(kernel.shape), flat[n:]
@@ -219,15 +225,16 @@ seedloop_conv.defvjp(_seedloop_fwd, _seedloop_bwd)
 
 class SeedLoopConv(_PatchConvBase):
   """Drop-in for `nn.Conv(features, kernel_size, strides, padding="VALID")` on [N, H, W, C]
-  inputs (same params) by seedloop_conv: the library conv, looped over seeds under vmap."""
+  inputs (same params), or with `transpose` for `nn.ConvTranspose(..., padding="SAME")`, by
+  seedloop_conv: the library conv, looped over seeds under vmap."""
+  transpose: bool = False
 
   @nn.compact
   def __call__(self, x):
     x, kernel, bias = self._params(x)
     if x.ndim != 4:
       raise ValueError(f"SeedLoopConv takes [N, H, W, C] inputs, got {x.shape}")
-    return seedloop_conv(x, kernel, bias, tuple(self.strides))
-
+    return seedloop_conv(x, kernel, bias, tuple(self.strides), self.transpose)
 
 # --- transposed convolution: sub-pixel (phase) decomposition + matmul ---------------------------
 #

@@ -86,9 +86,9 @@ class Decoder(nn.Module):
   channels: Sequence[int] = (32, 64, 128, 256)
   kernel: int = 4
   dtype: Dtype = jnp.float32
-  conv_impl: str = "patches"   # "patches" (also for "s2d", "seedloop"): conv.PatchConvTranspose
-                               # (same params); "lax": nn.ConvTranspose (a grouped conv under
-                               # vmap over seeds' weights)
+  conv_impl: str = "patches"   # "patches" (also for "s2d"): conv.PatchConvTranspose (same
+                               # params); "seedloop": conv.SeedLoopConv(transpose=True); "lax":
+                               # nn.ConvTranspose (a grouped conv under vmap over seeds' weights)
 
   @nn.compact
   def __call__(self, feat):
@@ -104,7 +104,10 @@ class Decoder(nn.Module):
     outs = list(self.channels[:-1])[::-1] + [3]
     for i, c in enumerate(outs):
       # names as flax auto-named the nn.ConvTranspose layers, so both impls share one param tree
-      if self.conv_impl in ("patches", "s2d", "seedloop"):
+      if self.conv_impl == "seedloop":
+        layer = conv.SeedLoopConv(c, k, strides=(2, 2), dtype=self.dtype, transpose=True,
+                                  name=f"ConvTranspose_{i}")
+      elif self.conv_impl in ("patches", "s2d"):
         layer = conv.PatchConvTranspose(c, k, strides=(2, 2), dtype=self.dtype,
                                         name=f"ConvTranspose_{i}")
       else:
