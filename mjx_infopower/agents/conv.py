@@ -14,6 +14,10 @@ kh*kw/stride^2 (4x for the encoder's kernel 4, stride 2) the size of the layer's
 `PatchConvTranspose` does the same for the decoder's `nn.ConvTranspose` (SAME padding, which
 lowers to a conv with lhs_dilation, also grouped under vmap): a sub-pixel decomposition into the
 stride^2 output phases, one matmul with the kernel and weight-free shifts and sums.
+
+`SeedLoopConv` is the other way round: it keeps the library conv (no patches) and gives it a vmap
+rule that loops over the seeds' weights instead of grouping them (`seedloop_conv`, both
+directions of the conv and its gradients; `conv_impl="seedloop"`).
 """
 
 from __future__ import annotations
@@ -138,9 +142,8 @@ class PatchConv(_PatchConvBase):
 #
 # Under `vmap` over per-seed weights, lax.conv_general_dilated (and lax.conv_transpose, the
 # decoder's) becomes one grouped convolution (feature_group_count = seeds), the form cuDNN ran
-# slowly (module docstring). `seedloop_conv`
-# keeps the library conv (cuDNN's implicit GEMM on a GPU, which never writes patches) and changes
-# only its batching: where the weights carry a vmapped axis, the rule runs one plain conv per
+# slowly (module docstring). `seedloop_conv` keeps the library conv (cuDNN's implicit GEMM on a
+# GPU, which never writes patches) and changes only its batching: where the weights carry a vmapped axis, the rule runs one plain conv per
 # index of that axis (a fully unrolled scan up to _UNROLL_MAX seeds, a rolled one beyond); where
 # only the input does (e.g. one agent's weights over many envs), it folds that axis into the
 # conv's batch. The backward pass (custom_vjp) is two more such ops, the input gradient (a
@@ -235,6 +238,7 @@ class SeedLoopConv(_PatchConvBase):
     if x.ndim != 4:
       raise ValueError(f"SeedLoopConv takes [N, H, W, C] inputs, got {x.shape}")
     return seedloop_conv(x, kernel, bias, tuple(self.strides), self.transpose)
+
 
 # --- transposed convolution: sub-pixel (phase) decomposition + matmul ---------------------------
 #

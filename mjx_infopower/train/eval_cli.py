@@ -25,6 +25,7 @@ import sys
 import time
 
 from mjx_infopower.train import checkpoint
+from mjx_infopower.train import cli
 from mjx_infopower.train import config as config_lib
 
 # the RunState fields evaluation needs (the replay, by far the largest part, is not read)
@@ -214,12 +215,7 @@ def main(args: argparse.Namespace, env_factory=None, agent_factory=None) -> int:
     if not args.overwrite:
       _refuse([args.out] + ([os.path.splitext(args.out)[0] + ".mp4"] if args.video else []))
     run(args, env_factory, agent_factory)
-  except _user_errors() as e:
+  except cli.USER_ERRORS as e:
     print(f"mjx-infopower eval: error: {e}", file=sys.stderr)
     return 2
   return 0
-
-
-def _user_errors():
-  from mjx_infopower.train import cli
-  return cli.USER_ERRORS
