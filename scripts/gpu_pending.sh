@@ -58,11 +58,12 @@ case "${1:-1}" in
 5)
   # One call only (a session whose device time allows one): the issue 2 target still unmeasured,
   # the kernels' GPU tests, and the issue 3 lever to decide on (patches vs seedloop at 8 seeds)
+  # (in order of value, so a call cut short keeps the first ones)
   timeout 130 $B --tasks cartpole-balance_sparse --batch-sizes 8192 --out "$OUT/env_cartpole_8192.json"
-  JAX_PLATFORMS=cuda timeout 110 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line
   timeout 150 python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
     --out "$OUT/prof_s8_enc.json"
   timeout 190 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
     --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"
+  JAX_PLATFORMS=cuda timeout 110 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line
   ;;
 esac
