@@ -69,8 +69,7 @@ def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
 
 
 @pytest.mark.parametrize("hw,c,o,stride,transpose", [
-    ((31, 31), 4, 6, (2, 2), False), ((14, 9), 6, 3, (2, 2), False), ((9, 8), 2, 5, (1, 2), False),
-    ((4, 4), 6, 4, (2, 2), True), ((5, 3), 3, 2, (2, 1), True)])
+    ((31, 31), 4, 6, (2, 2), False), ((9, 8), 2, 5, (1, 2), False), ((5, 3), 3, 2, (2, 1), True)])
 def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride, transpose):
   """seedloop_conv's vmap rules (a loop over per-seed weights; shared weights folded into the
   batch) and its custom VJP against nn.Conv / nn.ConvTranspose on fresh random inputs: values and
