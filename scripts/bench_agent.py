@@ -132,7 +132,7 @@ def main(argv=None):
     r["conv_impl"] = impl
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    print(f"{variant[:16] + ':' + impl[:3]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+    print(f"{variant[:16] + ':' + impl[:8]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
           flush=True)
   print("(* = one seed without vmap)")
