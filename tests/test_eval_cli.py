@@ -92,3 +92,28 @@ def test_eval_errors_name_the_problem(run_dir, tmp_path, capsys):
   assert "does not exist" in capsys.readouterr().err
   assert eval_cli.main(_args("--logdir", run_dir, "--level", "5"), **_factories()) == 2
   assert "level" in capsys.readouterr().err
+
+
+def test_eval_without_orbax_partial_restore_restores_all(run_dir, tmp_path, monkeypatch):
+  """An orbax whose PyTreeRestore lacks `partial_restore`: the whole state is restored instead,
+  with the same result."""
+  from mjx_infopower.train import checkpoint
+  real = checkpoint.ocp.args.PyTreeRestore
+
+  def old_orbax(*a, partial_restore=None, **kw):
+    if partial_restore is not None:
+      raise TypeError("unexpected keyword argument 'partial_restore'")
+    return real(*a, **kw)
+  full = []
+  real_restore = checkpoint.restore
+  monkeypatch.setattr(checkpoint, "restore", lambda *a: full.append(a) or real_restore(*a))
+  outs = []
+  for name, patch in (("partial", False), ("all", True)):
+    if patch:
+      assert not full
+      monkeypatch.setattr(checkpoint.ocp.args, "PyTreeRestore", old_orbax)
+    out = str(tmp_path / f"{name}.json")
+    assert eval_cli.main(_args("--logdir", run_dir, "--out", out, "--no-video"), **_factories()) == 0
+    with open(out) as f:
+      outs.append(json.load(f)["per_seed"])
+  assert len(full) == 1 and outs[0] == outs[1]

@@ -127,16 +127,20 @@ def restore(path: str, abstract_state):
   return state
 
 
-def restore_fields(path: str, abstract_fields: dict) -> dict:
-  """Only some top-level fields of the saved state, {field: value}, laid out like
-  `abstract_fields` ({field: tree of ShapeDtypeStructs}); the rest (the replay) is not read.
-  Orbax's partial restore; CheckpointError as `restore`."""
-  item = dict(abstract_fields)
+def restore_fields(path: str, abstract_state, fields: tuple[str, ...]) -> dict:
+  """Only the top-level `fields` of the saved state, {field: value}, laid out like those fields
+  of `abstract_state` (ShapeDtypeStructs with shardings); the rest (the replay) is not read, with
+  orbax's partial restore. An orbax without partial restore restores all and keeps the fields.
+  CheckpointError as `restore`."""
+  item = {f: getattr(abstract_state, f) for f in fields}
   try:
-    state = ocp.PyTreeCheckpointer().restore(
-        os.path.join(path, "state"),
-        args=ocp.args.PyTreeRestore(item=item, restore_args=ocp.checkpoint_utils.construct_restore_args(item),
-                                    partial_restore=True))
+    args = ocp.args.PyTreeRestore(item=item, restore_args=ocp.checkpoint_utils.construct_restore_args(item),
+                                  partial_restore=True)
+  except TypeError:   # orbax before partial_restore
+    state = restore(path, abstract_state)
+    return {f: getattr(state, f) for f in fields}
+  try:
+    state = ocp.PyTreeCheckpointer().restore(os.path.join(path, "state"), args=args)
   except Exception as e:  # as in restore: many error types for truncated or foreign files
     raise CheckpointError(f"checkpoint {path} is corrupt or incompatible with this program "
                           f"(restore failed: {type(e).__name__}: {str(e)[:500]})") from e

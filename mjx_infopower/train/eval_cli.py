@@ -146,9 +146,8 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   keys = sharding.put(program.seed_keys(cfg), sh)
   hp = sharding.put(program.per_seed_hparams(cfg), sh)
   shapes = jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp)
-  abstract = {f: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh),
-                              getattr(shapes, f)) for f in _FIELDS}
-  state = checkpoint.restore_fields(path, abstract)
+  abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), shapes)
+  state = checkpoint.restore_fields(path, abstract, _FIELDS)
   levels = np.asarray(_levels(cfg, args), np.int32)
 
   def one_seed(params, rng, level):
