@@ -151,7 +151,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   levels = np.asarray(_levels(cfg, args), np.int32)
 
   def one_seed(params, rng, level):
-    rng = jax.random.fold_in(rng, program.EVAL_SALT)      # the training loop's evaluation key
+    rng = program.eval_key(rng)                           # the training loop's evaluation key
     if args.eval_seed:
       rng = jax.random.fold_in(rng, args.eval_seed)
     return evaluate.evaluate(ecfg, eval_env, agent, params, rng, level, L, per_episode=True)

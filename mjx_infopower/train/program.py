@@ -29,7 +29,12 @@ from mjx_infopower.train import evaluate
 from mjx_infopower.train import replay
 from mjx_infopower.train import rollout as rollout_lib
 
-EVAL_SALT = 0x5EED  # fold_in constant for evaluation keys
+_EVAL_SALT = 0x5EED  # fold_in constant for evaluation keys
+
+
+def eval_key(rng: jax.Array) -> jax.Array:
+  """The evaluation key of a RunState's `rng` (eval_fn's, and `mjx-infopower eval`'s default)."""
+  return jax.random.fold_in(rng, _EVAL_SALT)
 
 
 @flax.struct.dataclass
@@ -156,7 +161,7 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
 
   def eval_fn(state: RunState):
     return evaluate.evaluate(cfg, eval_env, agent, state.agent.params,
-                             jax.random.fold_in(state.rng, EVAL_SALT), state.level, L)
+                             eval_key(state.rng), state.level, L)
 
   def updates_fn(state: RunState):
     rng, k_upd = jax.random.split(state.rng)
