@@ -15,6 +15,7 @@ import json
 import os
 import re
 import shutil
+from typing import Any, Callable
 
 import jax
 import orbax.checkpoint as ocp
@@ -78,10 +79,24 @@ def complete(logdir: str) -> list[str]:
 
 def latest(logdir: str) -> tuple[str, dict]:
   """(path, meta) of the newest complete checkpoint; CheckpointError if there is none or it is bad."""
+  return find(logdir)
+
+
+def find(logdir: str, iteration: int | None = None) -> tuple[str, dict]:
+  """(path, meta) of the complete checkpoint of `iteration` (None: the newest); CheckpointError
+  if there is none (listing the complete ones) or its meta.json is bad."""
   paths = complete(logdir)
-  if not paths:
-    raise CheckpointError(f"--resume: no complete checkpoint under {_dir(logdir)}")
-  path = paths[-1]
+  if iteration is None:
+    if not paths:
+      raise CheckpointError(f"--resume: no complete checkpoint under {_dir(logdir)}")
+    path = paths[-1]
+  else:
+    want = [p for p in paths if os.path.basename(p) == f"iter_{iteration:08d}"]
+    if not want:
+      have = [int(_NAME.match(os.path.basename(p)).group(1)) for p in paths]
+      raise CheckpointError(f"no complete checkpoint of iteration {iteration} under {_dir(logdir)} "
+                            f"(complete ones: {have or 'none'})")
+    path = want[0]
   try:
     with open(os.path.join(path, "meta.json")) as f:
       meta = json.load(f)
@@ -127,18 +142,19 @@ def restore(path: str, abstract_state):
   return state
 
 
-def restore_fields(path: str, abstract_state, fields: tuple[str, ...]) -> dict:
-  """Only the top-level `fields` of the saved state, {field: value}, laid out like those fields
-  of `abstract_state` (ShapeDtypeStructs with shardings); the rest (the replay) is not read, with
-  orbax's partial restore. An orbax without partial restore restores all and keeps the fields.
+def restore_fields(path: str, abstract_fields: dict, abstract_state: Callable[[], Any]) -> dict:
+  """Only some top-level fields of the saved state, {field: value}, laid out like
+  `abstract_fields` ({field: tree of ShapeDtypeStructs with shardings}); the rest (the replay) is
+  not read, with orbax's partial restore. An orbax without partial restore restores the whole
+  state, laid out like `abstract_state()` (called only then), and keeps the fields.
   CheckpointError as `restore`."""
-  item = {f: getattr(abstract_state, f) for f in fields}
+  item = dict(abstract_fields)
   try:
     args = ocp.args.PyTreeRestore(item=item, restore_args=ocp.checkpoint_utils.construct_restore_args(item),
                                   partial_restore=True)
   except TypeError:   # orbax before partial_restore
-    state = restore(path, abstract_state)
-    return {f: getattr(state, f) for f in fields}
+    state = restore(path, abstract_state())
+    return {f: getattr(state, f) for f in item}
   try:
     state = ocp.PyTreeCheckpointer().restore(os.path.join(path, "state"), args=args)
   except Exception as e:  # as in restore: many error types for truncated or foreign files

@@ -28,9 +28,6 @@ from mjx_infopower.train import checkpoint
 from mjx_infopower.train import cli
 from mjx_infopower.train import config as config_lib
 
-# the RunState fields evaluation needs (the replay, by far the largest part, is not read)
-_FIELDS = ("agent", "rng")
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--logdir", required=True, help="run directory written by `mjx-infopower train`")
@@ -61,19 +58,12 @@ def checkpoint_path(logdir: str, which: str) -> tuple[str, dict]:
   if not os.path.isdir(logdir):
     raise FileNotFoundError(f"logdir {logdir} does not exist")
   if which == "latest":
-    return checkpoint.latest(logdir)
+    return checkpoint.find(logdir)
   try:
     it = int(which)
   except ValueError:
     raise ValueError(f"--checkpoint must be an iteration number or 'latest', got {which!r}") from None
-  paths = checkpoint.complete(logdir)
-  want = [p for p in paths if os.path.basename(p) == f"iter_{it:08d}"]
-  if not want:
-    have = [int(os.path.basename(p)[5:]) for p in paths]
-    raise checkpoint.CheckpointError(f"no complete checkpoint of iteration {it} under {logdir} "
-                                     f"(complete ones: {have or 'none'})")
-  with open(os.path.join(want[0], "meta.json")) as f:
-    return want[0], json.load(f)
+  return checkpoint.find(logdir, it)
 
 
 def eval_config(cfg: config_lib.TrainConfig, args) -> config_lib.TrainConfig:
@@ -138,16 +128,22 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   if eval_env.action_size != env.action_size:
     raise ValueError(f"the eval env's action size {eval_env.action_size} differs from the run's "
                      f"{env.action_size}")
-  init_fn = program.make_phases(cfg, env, eval_env, agent)["init"]
   L = cfg.episode_len(env.episode_length)
 
   mesh = sharding.make_mesh(cfg.seeds)
   sh = sharding.seed_sharding(mesh)
   keys = sharding.put(program.seed_keys(cfg), sh)
-  hp = sharding.put(program.per_seed_hparams(cfg), sh)
-  shapes = jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp)
-  abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), shapes)
-  state = checkpoint.restore_fields(path, abstract, _FIELDS)
+  laid_out = lambda tree: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), tree)
+  # RunState.agent is agent.init's state (per-seed hparams keep its shapes), RunState.rng a key
+  # like the seed keys: their shapes without tracing init_fn, whose prefill traces the env (~11 s
+  # of a 47 s CPU eval); the whole state's shapes only for an orbax without partial restore
+  fields = {"agent": laid_out(jax.eval_shape(jax.vmap(agent.init), keys)), "rng": laid_out(keys)}
+
+  def whole_state():
+    init_fn = program.make_phases(cfg, env, eval_env, agent)["init"]
+    hp = sharding.put(program.per_seed_hparams(cfg), sh)
+    return laid_out(jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp))
+  state = checkpoint.restore_fields(path, fields, whole_state)
   levels = np.asarray(_levels(cfg, args), np.int32)
 
   def one_seed(params, rng, level):
@@ -161,7 +157,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
       state["agent"].params, state["rng"], sharding.put(levels, sh)))
   seconds = time.time() - t0
   iteration = int(meta["iteration"])
-  json_path = args.out or os.path.join(args.logdir, "evals", output_name(iteration, ecfg, args) + ".json")
+  json_path = args.out or default_out(args)
   returns = np.asarray(out["eval/return"], np.float64)
   result = {
       "checkpoint": os.path.abspath(path), "iteration": iteration, "env_steps": int(meta["env_steps"]),
