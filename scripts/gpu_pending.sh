@@ -13,13 +13,20 @@ source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
 B="python3 scripts/bench_env.py --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused --shadows 1"
+# steps shared by several parts (argument: the step's time limit in s)
+cartpole_8192() { timeout "$1" $B --tasks cartpole-balance_sparse --batch-sizes 8192 --out "$OUT/env_cartpole_8192.json"; }
+kernel_tests() { JAX_PLATFORMS=cuda timeout "$1" python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line; }  # conftest defaults to cpu
+encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
+  --out "$OUT/prof_s8_enc.json"; }
+update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
+  --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"; }
 case "${1:-1}" in
 1)
   # cartpole composited with the whole-frame kernel (target >= 1M frames/s; estimate ~1.4M: the
   # fifth session's XLA renderer did 439,605 composited, the kernel was 1.8x it on walker)
-  timeout 130 $B --tasks cartpole-balance_sparse --batch-sizes 8192 --out "$OUT/env_cartpole_8192.json"
+  cartpole_8192 130
   timeout 150 $B --tasks cheetah-run --batch-sizes 8192 --out "$OUT/env_cheetah_8192.json"
-  JAX_PLATFORMS=cuda timeout 120 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line  # conftest defaults to cpu
+  kernel_tests 120
   timeout 170 $B --tasks cartpole-balance_sparse,walker-walk --batch-sizes 1,64,1024 --out "$OUT/env_small.json"
   ;;
 2)
@@ -35,11 +42,8 @@ case "${1:-1}" in
   # 1.3x slower; prediction on the GPU: faster than both if cuDNN runs these shapes near its
   # usual speed), then a device trace of the whole update by kernel (profile_agent.py also
   # writes the optimised HLO next to the JSON).
-  timeout 150 python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
-    --out "$OUT/prof_s8_enc.json"
-  # the whole update at 8 seeds with each encoder form (the sixth session's f32 patches: 131 ms)
-  timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
-    --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"
+  encoder_s8 150
+  update_s8 200   # the whole update at 8 seeds with each encoder form (sixth session, f32 patches: 131 ms)
   timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
     --out "$OUT/prof_s8.json"
   # the fastest settings known so far together (bf16 12-20%, unroll 5 17% at one seed)
@@ -59,11 +63,9 @@ case "${1:-1}" in
   # One call only (a session whose device time allows one): the issue 2 target still unmeasured,
   # the kernels' GPU tests, and the issue 3 lever to decide on (patches vs seedloop at 8 seeds)
   # (in order of value, so a call cut short keeps the first ones)
-  timeout 130 $B --tasks cartpole-balance_sparse --batch-sizes 8192 --out "$OUT/env_cartpole_8192.json"
-  timeout 150 python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
-    --out "$OUT/prof_s8_enc.json"
-  timeout 190 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
-    --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"
-  JAX_PLATFORMS=cuda timeout 110 python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line
+  cartpole_8192 130
+  encoder_s8 150
+  update_s8 190
+  kernel_tests 110
   ;;
 esac
