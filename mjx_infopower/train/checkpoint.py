@@ -88,7 +88,7 @@ def find(logdir: str, iteration: int | None = None) -> tuple[str, dict]:
   paths = complete(logdir)
   if iteration is None:
     if not paths:
-      raise CheckpointError(f"--resume: no complete checkpoint under {_dir(logdir)}")
+      raise CheckpointError(f"no complete checkpoint under {_dir(logdir)}")
     path = paths[-1]
   else:
     want = [p for p in paths if os.path.basename(p) == f"iter_{iteration:08d}"]
