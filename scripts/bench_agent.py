@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import os
 import platform
 import time
 
@@ -137,7 +138,8 @@ def main(argv=None):
           flush=True)
   print("(* = one seed without vmap)")
   meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
-          "host": platform.processor() or platform.machine(), "args": vars(args)}
+          "host": platform.processor() or platform.machine(), "args": vars(args),
+          "xla_flags": os.environ.get("XLA_FLAGS", "")}
   with open(args.out, "w") as f:
     json.dump({"meta": meta, "rows": rows}, f, indent=2)
   print(f"wrote {args.out}")

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the most
-# valuable pieces of 1 and 3 in one call) with carry
+# valuable pieces of 1 and 3 in one call, 6 = the rest of 3 after it) with carry
 # [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
@@ -20,6 +20,14 @@ encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts
   --out "$OUT/prof_s8_enc.json"; }
 update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
   --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"; }
+# One seed, f32, with XLA's while loops as CUDA-graph conditional nodes (+WHILE,+CONDITIONAL)
+# against the default, same machine. The one-seed update is ~130 sequential scan steps (observe 50
+# + imagine 15, forward and backward), each several small kernels: if launch and loop overhead is a
+# large share of its 23.8 ms (scan unroll 5 bought 17%), graphs should cut it (prediction: 10-30%).
+cmdbuf_s1() { local BA="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 0 --iters 30"
+  timeout "$1" $BA --out "$OUT/agent_s1_default.json"
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout "$1" $BA \
+    --out "$OUT/agent_s1_cmdbuf_while.json"; }
 case "${1:-1}" in
 1)
   # cartpole composited with the whole-frame kernel (target >= 1M frames/s; estimate ~1.4M: the
@@ -61,11 +69,21 @@ case "${1:-1}" in
   ;;
 5)
   # One call only (a session whose device time allows one): the issue 2 target still unmeasured,
-  # the kernels' GPU tests, and the issue 3 lever to decide on (patches vs seedloop at 8 seeds)
+  # the issue 3 levers to decide on (patches vs seedloop at 8 seeds; CUDA graphs at one seed),
+  # then the kernels' GPU tests
   # (in order of value, so a call cut short keeps the first ones)
   cartpole_8192 130
-  encoder_s8 150
   update_s8 190
-  kernel_tests 110
+  cmdbuf_s1 100
+  kernel_tests 60
+  ;;
+6)
+  # the rest of 3 after 5: the encoder alone at 8 seeds, the trace, the graphs at 8 seeds
+  encoder_s8 150
+  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout 150 \
+    python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 --no-single \
+    --conv-impl patches --out "$OUT/agent_s8_cmdbuf_while.json"
+  timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
+    --out "$OUT/prof_s8.json"
   ;;
 esac
