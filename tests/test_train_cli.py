@@ -42,6 +42,13 @@ def test_key_value_overrides_parse_and_bad_items_name_the_flag():
     _parse(["--logdir", "x", "--per-seed", "c0"])
 
 
+def test_distractor_names_are_the_envs_and_a_bad_one_is_refused_as_the_cli_spells_them():
+  from mjx_infopower.envs import pixel_env
+  assert set(config.DISTRACTORS) == {d or "none" for d in pixel_env.DISTRACTORS}
+  with pytest.raises(ValueError, match=r"distractor must be one of natural, .*, none, got 'bogus'"):
+    _parse(["--logdir", "x", "--distractor", "bogus"])
+
+
 def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():
   lvl = "--xla_backend_optimization_level"
   assert cli.fast_compile_flags("", "debug", None) == f"{lvl}=0"

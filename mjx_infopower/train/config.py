@@ -18,6 +18,9 @@ from mjx_infopower.agents import config as agents_config
 # Hyperparameters that may take one value per seed (vmapped alongside seeds): a dotted name goes
 # to the agent's TrainState (see program.apply_hparams); "level" goes to the env's distractor state.
 PER_SEED_KEYS = ("empowerment_weight", "c0", "level")
+# The env's distractor settings (envs.pixel_env.DISTRACTORS) as the CLI spells them: "none" for None
+# (a test checks the two lists agree; the env module is not imported here, it pulls in MJX).
+DISTRACTORS = ("natural", "procedural", "agent", "shifted-agent", "none")
 
 
 def _f(default, help_text, **kw):
@@ -88,6 +91,9 @@ class TrainConfig:
       raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
     if self.sim_state not in ("qpos", "qpos+qvel"):
       raise ValueError(f"config.sim_state must be 'qpos' or 'qpos+qvel', got {self.sim_state!r}")
+    if self.distractor not in DISTRACTORS:
+      raise ValueError(f"config.distractor must be one of {', '.join(DISTRACTORS)}, "
+                       f"got {self.distractor!r}")
     if self.level not in (1, 2, 3):
       raise ValueError(f"config.level must be 1, 2 or 3, got {self.level}")
     for key, values in self.per_seed.items():
