@@ -90,6 +90,57 @@ def test_excluded_pairs_cannot_touch_over_widened_joint_ranges():
   assert dist[closest] > 0, f"excluded pair {closest} can touch: distance {dist[closest]:.4f}"
 
 
+def test_full_model_never_contacts_an_excluded_pair_and_c_steps_match():
+  """MuJoCo's C engine on dm_control's initial-state rule (random orientation, raised in 1 cm
+  steps until nothing touches), falls, landings and random controls: 8 episodes x 600 substeps.
+  In the full model no contact joins an excluded body pair, so a pruned step from each state
+  equals the full one exactly (the same contacts, in the same order). The MJX form of the step
+  check is the slow test below."""
+  full, pruned = _model("full"), _model("pruned")
+  df, dp = mujoco.MjData(full), mujoco.MjData(pruned)
+  excluded = {frozenset((full.body(a).id, full.body(b).id)) for a, b in quadruped.EXCLUDED_BODY_PAIRS}
+  root = int(full.jnt_qposadr[full.joint("root").id])
+  lo, hi = full.actuator_ctrlrange.T
+  rng = np.random.default_rng(0)
+  floor_contacts = 0
+  floor = full.geom("floor").id
+  hinges = np.flatnonzero(full.jnt_type == mujoco.mjtJoint.mjJNT_HINGE)
+  qmin, qmax = np.full(len(hinges), np.inf), np.full(len(hinges), -np.inf)
+  for _ in range(8):
+    mujoco.mj_resetData(full, df)
+    quat = rng.normal(size=4)
+    df.qpos[root + 3:root + 7] = quat / np.linalg.norm(quat)
+    for z in np.arange(0.0, 2.0, quadruped.HEIGHT_STEP):
+      df.qpos[root + 2] = z
+      mujoco.mj_forward(full, df)
+      if df.ncon == 0:
+        break
+    for t in range(600):
+      if t % 8 == 0:
+        ctrl = rng.uniform(lo, hi)
+      df.ctrl[:] = ctrl
+      for name in ("qpos", "qvel", "act", "ctrl", "qacc_warmstart"):
+        getattr(dp, name)[:] = getattr(df, name)
+      dp.time = df.time
+      mujoco.mj_step(full, df)
+      mujoco.mj_step(pruned, dp)
+      for c in df.contact[:df.ncon]:
+        bodies = frozenset((int(full.geom_bodyid[c.geom1]), int(full.geom_bodyid[c.geom2])))
+        assert bodies not in excluded, f"excluded bodies {sorted(full.body(b).name for b in bodies)} touch"
+        floor_contacts += floor in (c.geom1, c.geom2)
+      q = df.qpos[full.jnt_qposadr[hinges]]
+      qmin, qmax = np.minimum(qmin, q), np.maximum(qmax, q)
+      np.testing.assert_array_equal(df.qpos, dp.qpos)
+      np.testing.assert_array_equal(df.qvel, dp.qvel)
+  # Not vacuous: it falls and lands, and every leg joint sweeps most of its range (kept
+  # self-contacts are rare in rollouts: none in 16,000 such substeps).
+  assert floor_contacts > 1000, floor_contacts
+  lo_r, hi_r = full.jnt_range[hinges].T
+  coverage = (qmax - qmin) / (hi_r - lo_r)
+  assert coverage.min() > 0.4, np.round(coverage, 2)
+
+
+@pytest.mark.slow
 def test_full_and_pruned_mjx_steps_match():
   """From each state of a full-model trajectory (dm_control's initial states, falls, landings and
   random controls: B envs x N substeps), one MJX substep of the pruned model gives the full one's
