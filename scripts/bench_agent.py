@@ -125,6 +125,9 @@ def main(argv=None):
   header = f"{'variant':24s} {'dtype':9s} {'seeds':>6s} {'upd/s':>9s} {'seed-upd/s':>11s} " \
            f"{'ms/upd':>8s} {'compile s':>9s}"
   print(header + "\n" + "-" * len(header))
+  meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
+          "host": platform.processor() or platform.machine(), "args": vars(args),
+          "xla_flags": os.environ.get("XLA_FLAGS", "")}
   rows = []
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
                            args.dtypes.split(","), configs)
@@ -136,12 +139,9 @@ def main(argv=None):
     print(f"{variant[:16] + ':' + impl[:8]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
           flush=True)
+    with open(args.out, "w") as f:   # after every row: a run cut by a time limit keeps its rows
+      json.dump({"meta": meta, "rows": rows}, f, indent=2)
   print("(* = one seed without vmap)")
-  meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
-          "host": platform.processor() or platform.machine(), "args": vars(args),
-          "xla_flags": os.environ.get("XLA_FLAGS", "")}
-  with open(args.out, "w") as f:
-    json.dump({"meta": meta, "rows": rows}, f, indent=2)
   print(f"wrote {args.out}")
 
 

@@ -100,6 +100,8 @@ def main(argv=None):
     r = rows[-1]
     print(f"seeds {n}: collect {r['collect_s_per_iteration']:.3f}s/it, updates {r['updates_s_per_iteration']:.3f}s/it",
           flush=True)
+    with open(args.out, "w") as f:   # after every seed count: a run cut by a time limit keeps them
+      json.dump({"device": str(jax.devices()[0]), "results": rows}, f, indent=1)
   hdr = ("seeds", "dev", "env st/s/seed", "env st/s total", "upd/s/seed", "upd/s total", "collect %",
          "min per 1M (proj.)", "paper min/seed/1M")
   print("| " + " | ".join(hdr) + " |\n|" + "---|" * len(hdr))
@@ -108,8 +110,6 @@ def main(argv=None):
           f"{r['env_steps_per_s_total']:.1f} | {r['updates_per_s_per_seed']:.2f} | {r['updates_per_s_total']:.2f} | "
           f"{100 * r['collect_fraction']:.0f} | {r['projected_minutes_for_1M_env_steps']:.1f} | "
           f"{r['paper_minutes_per_seed_1M_V100']:.0f} |")
-  with open(args.out, "w") as f:
-    json.dump({"device": str(jax.devices()[0]), "results": rows}, f, indent=1)
   print(f"wrote {args.out}")
 
 
