@@ -78,7 +78,13 @@ case "${1:-1}" in
   kernel_tests 60
   ;;
 6)
-  # the rest of 3 after 5: the encoder alone at 8 seeds, the trace, the graphs at 8 seeds
+  # the rest of 3 after 5: the graphs with bf16 + unroll 5 at one seed and at 8 seeds, the encoder
+  # alone at 8 seeds, the trace (in order of value; the call's limit may cut the trace)
+  # the fastest one-seed settings known (bf16, scan unroll 5) with and without the graphs
+  for cb in "" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
+    XLA_FLAGS="${XLA_FLAGS:-} $cb" timeout 110 python3 scripts/bench_agent.py --variants infopower-nwj \
+      --dtypes bfloat16 --seeds 0 --unroll 5 --iters 30 --out "$OUT/agent_s1_bf16_u5${cb:+_cmdbuf}.json"
+  done
   encoder_s8 150
   XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout 150 \
     python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 --no-single \
