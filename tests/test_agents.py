@@ -237,6 +237,11 @@ def test_bad_inputs_raise_clear_errors():
     agents.make("infopower-xyz", OBS, A)
   with pytest.raises(TypeError, match="unknown AgentConfig fields"):
     agents.make("dreamer", OBS, A, hiden=3)
+  with pytest.raises(TypeError, match=r"AgentConfig.deter must be int, got 'abc'"):
+    agents.AgentConfig().replace(deter="abc")
+  with pytest.raises(TypeError, match=r"AgentConfig.dual must be bool, got 0"):
+    agents.AgentConfig().replace(dual=0)
+  assert agents.AgentConfig().replace(free_nats=2, deter=np.int64(8)).free_nats == 2.0
   with pytest.raises(ValueError, match="too small"):
     agents.make("infopower-nwj", (16, 16, 3), A)   # paper's 4-conv encoder needs >= 46 px
   with pytest.raises(ValueError, match="obs_bound"):

@@ -49,6 +49,15 @@ def test_distractor_names_are_the_envs_and_a_bad_one_is_refused_as_the_cli_spell
     _parse(["--logdir", "x", "--distractor", "bogus"])
 
 
+def test_bad_variant_or_agent_override_is_a_config_error():
+  with pytest.raises(ValueError, match=r"config.variant: unknown agent variant 'foo'"):
+    _parse(["--logdir", "x", "--variant", "foo"])
+  with pytest.raises(ValueError, match=r"--agent.*AgentConfig.deter must be int, got 'abc'"):
+    _parse(["--logdir", "x", "--agent", "deter=abc"])
+  with pytest.raises(ValueError, match=r"--agent.*unknown AgentConfig fields: \['bogus'\]"):
+    _parse(["--logdir", "x", "--agent", "bogus=1"])
+
+
 def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():
   lvl = "--xla_backend_optimization_level"
   assert cli.fast_compile_flags("", "debug", None) == f"{lvl}=0"

@@ -39,6 +39,7 @@ terms, as Dreamer's ELBO and CVRL's contrastive objective do.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from typing import Optional
 
 OBS_BOUNDS = ("nwj", "nce", "ba", "none")
@@ -143,6 +144,14 @@ class AgentConfig:
       raise TypeError(f"unknown AgentConfig fields: {sorted(unknown)}")
     if "encoder_channels" in overrides:
       overrides["encoder_channels"] = tuple(overrides["encoder_channels"])
+    for name, value in overrides.items():   # the type of the field's current value
+      current = getattr(self, name)
+      number = not isinstance(value, bool) and isinstance(
+          value, numbers.Integral if isinstance(current, int) else numbers.Real)
+      ok = (isinstance(value, bool) if isinstance(current, bool) else
+            number if isinstance(current, (int, float)) else isinstance(value, type(current)))
+      if not ok:
+        raise TypeError(f"AgentConfig.{name} must be {type(current).__name__}, got {value!r}")
     return dataclasses.replace(self, **overrides)
 
 

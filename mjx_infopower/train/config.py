@@ -91,6 +91,12 @@ class TrainConfig:
       raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
     if self.sim_state not in ("qpos", "qpos+qvel"):
       raise ValueError(f"config.sim_state must be 'qpos' or 'qpos+qvel', got {self.sim_state!r}")
+    try:   # the agent's config is built here so that a bad variant or --agent item fails first
+      agents_config.load(self.variant, dict(self.agent))
+    except KeyError as e:
+      raise ValueError(f"config.variant: {e.args[0]}") from None
+    except (TypeError, ValueError) as e:
+      raise ValueError(f"config.agent (--agent): {e}") from None
     if self.distractor not in DISTRACTORS:
       raise ValueError(f"config.distractor must be one of {', '.join(DISTRACTORS)}, "
                        f"got {self.distractor!r}")
