@@ -291,3 +291,33 @@ def test_shadows_off_changes_only_shading():
   np.testing.assert_array_equal(out[True]["segmentation"], out[False]["segmentation"])
   lit, shadowed = np.asarray(out[False]["rgb"], int), np.asarray(out[True]["rgb"], int)
   assert (shadowed <= lit + 1).all(), "a shadow made a pixel brighter"
+
+
+def test_render_cli_writes_video_and_grid_and_refuses_bad_input(tmp_path, capsys):
+  """`mjx-infopower render`: the mp4 has steps + 1 frames of all envs side by side (1-pixel gaps,
+  padded to even sides: mp4v drops an odd last column), the PNG one row per env; an existing output (without --overwrite) and an empty video folder are one-line
+  errors that write nothing."""
+  import cv2
+  from mjx_infopower import cli
+  out = tmp_path / "p.mp4"
+  base = ["render", "--task", "cartpole-balance", "--image-size", "16", "--num-envs", "2",
+          "--steps", "3", "--scale", "2", "--grid-columns", "2", "--out", str(out)]
+  assert cli.main(base) == 0
+  cap = cv2.VideoCapture(str(out))
+  frames = []
+  while True:
+    ok, f = cap.read()
+    if not ok:
+      break
+    frames.append(f)
+  assert len(frames) == 4 and frames[0].shape[:2] == (32, 2 * 32 + 2), (len(frames), frames[0].shape)
+  grid = cv2.imread(str(tmp_path / "p.png"))
+  assert grid.shape[:2] == (2 * 32 + 1, 2 * 32 + 1) and np.ptp(grid) > 0   # 1-px white gaps
+  mtime = out.stat().st_mtime_ns
+  assert cli.main(base) == 2 and "already exists; pass --overwrite" in capsys.readouterr().err
+  assert out.stat().st_mtime_ns == mtime
+  (tmp_path / "empty").mkdir()
+  assert cli.main(base[:-1] + [str(tmp_path / "q.mp4"), "--distractor", "natural", "--video-dir",
+                               str(tmp_path / "empty")]) == 2
+  assert "no videos or image-sequence folders" in capsys.readouterr().err
+  assert not (tmp_path / "q.mp4").exists()

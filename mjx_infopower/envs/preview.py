@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import sys
 
 import numpy as np
 
@@ -34,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--scale", type=int, default=4, help="nearest-neighbour upscaling for viewing")
   parser.add_argument("--fps", type=float, default=25.0)
   parser.add_argument("--rng-seed", type=int, default=0, help="seeds resets and random actions")
+  parser.add_argument("--overwrite", action="store_true", help="replace the video and PNG if they exist")
   for f in dataclasses.fields(envs.EnvConfig):
     if f.name in _SKIP:
       continue
@@ -86,32 +88,33 @@ def grid(obs: np.ndarray, columns: int, scale: int) -> np.ndarray:
   return np.concatenate(out, axis=0)
 
 
-def write_video(path: str, frames: np.ndarray, fps: float) -> None:
-  """frames uint8 [T, H, W, 3] RGB -> an mp4 (OpenCV, mp4v)."""
-  import cv2  # pylint: disable=g-import-not-at-top
-  T, H, W, _ = frames.shape
-  writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (W, H))
-  if not writer.isOpened():
-    raise RuntimeError(f"OpenCV could not open a video writer for {path!r}")
-  for f in frames:
-    writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-  writer.release()
-
-
 def main(args: argparse.Namespace) -> int:
+  """Writes the video and the PNG grid; a bad setting (an empty video folder, an existing output
+  without --overwrite) is one line on stderr and exit status 2."""
+  try:
+    return _main(args)
+  except (ValueError, FileNotFoundError, FileExistsError) as e:
+    print(f"mjx-infopower render: error: {e}", file=sys.stderr)
+    return 2
+
+
+def _main(args: argparse.Namespace) -> int:
   import cv2  # pylint: disable=g-import-not-at-top
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   if args.num_envs < 1 or args.steps < 1 or args.scale < 1:
-    raise SystemExit("--num-envs, --steps and --scale must be >= 1")
+    raise ValueError("--num-envs, --steps and --scale must be >= 1")
+  png = os.path.splitext(args.out)[0] + ".png"
+  for path in (args.out, png):
+    if os.path.exists(path) and not args.overwrite:
+      raise FileExistsError(f"{path} already exists; pass --overwrite to replace it, or choose "
+                            "another --out (nothing was written)")
   overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(envs.EnvConfig) if f.name not in _SKIP}
   if overrides["distractor"] == "none":
     overrides["distractor"] = None
   env = envs.make(args.task, **overrides)
   obs = record(env, args.num_envs, args.steps, args.rng_seed)
-  out_dir = os.path.dirname(os.path.abspath(args.out))
-  os.makedirs(out_dir, exist_ok=True)
-  write_video(args.out, np.stack([tile(o, args.scale) for o in obs]), args.fps)
-  png = os.path.splitext(args.out)[0] + ".png"
+  from mjx_infopower.train import logs  # pylint: disable=g-import-not-at-top  (the trainer's mp4 writer)
+  logs.write_video(args.out, np.stack([tile(o, args.scale) for o in obs]), args.fps, scale=1)  # makes the dir
   if not cv2.imwrite(png, cv2.cvtColor(grid(obs, args.grid_columns, args.scale), cv2.COLOR_RGB2BGR)):
     raise RuntimeError(f"OpenCV could not write {png!r}")
   print(f"{args.task} distractor={overrides['distractor']}: {obs.shape[0]} frames x {args.num_envs} envs "

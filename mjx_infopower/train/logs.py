@@ -219,13 +219,17 @@ def _check_images(images: Any, name: str, what: str) -> np.ndarray:
 
 
 def write_video(path: str, frames: Any, fps: int = 25, scale: int = 4) -> str:
-    """Writes frames uint8 [T, H, W, 3] (RGB) as an mp4 (OpenCV, mp4v), nearest-upscaled by `scale`."""
+    """Writes frames uint8 [T, H, W, 3] (RGB) as an mp4 (OpenCV, mp4v), nearest-upscaled by `scale`
+    (and padded with white to even sides)."""
     import cv2
 
     frames = _check_images(frames, "write_video", "T frames")
     if int(scale) < 1 or fps <= 0:
         raise ValueError(f"write_video wants scale >= 1 and fps > 0, got scale={scale}, fps={fps}")
     frames = np.repeat(np.repeat(frames, int(scale), axis=1), int(scale), axis=2)
+    # mp4v needs even sides (the encoder silently drops an odd last row or column): pad with white
+    frames = np.pad(frames, ((0, 0), (0, frames.shape[1] % 2), (0, frames.shape[2] % 2), (0, 0)),
+                    constant_values=255)
     _, h, w, _ = frames.shape
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
