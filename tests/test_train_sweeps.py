@@ -26,6 +26,14 @@ def test_levels_are_vmapped_together():
   assert [lv for _, lv in labels] == ["L1", "L2", "L3"]
 
 
+def test_bad_sweep_name_or_scale_is_refused():
+  with pytest.raises(ValueError, match="unknown sweep 'fig9'"):
+    sweeps.plan("fig9", seeds=4, scale=1.0, preset=None, overrides={})
+  for scale in (0.0, -1.0):
+    with pytest.raises(ValueError, match="--scale must be > 0"):
+      sweeps.plan("clean", seeds=4, scale=scale, preset=None, overrides={})
+
+
 def test_dry_run_lists_and_runs_nothing(tmp_path, capsys):
   p = argparse.ArgumentParser()
   sweeps.add_arguments(p)

@@ -74,6 +74,8 @@ def plan(name: str, seeds: int, scale: float, preset: str | None, overrides: dic
   """[(run_name, row labels, TrainConfig)] for sweep `name` (levels merged into one program)."""
   if name not in SWEEPS:
     raise ValueError(f"unknown sweep {name!r}; choose from {sorted(SWEEPS)}")
+  if not scale > 0:
+    raise ValueError(f"--scale must be > 0, got {scale}")
   sw = SWEEPS[name]
   groups: dict = {}
   for label, row in sw.rows:
