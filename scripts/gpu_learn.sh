@@ -6,12 +6,16 @@
 # once on the one GPU (each gets 1/N of its memory: XLA_PYTHON_CLIENT_MEM_FRACTION). A call
 # starts the runners that are not running (a run whose logdir exists resumes, a finished one is
 # skipped), watches for SECONDS, then copies the runs' metrics, curves and console logs to $OUT.
-# Carry [".whl", ".gpu_extra"] (scripts/make_gpu_extra.sh). Env: STEPS (100000), SEEDS (4), EXTRA (more train flags).
+# Carry [".whl", ".gpu_extra"] (scripts/make_gpu_extra.sh). Env: STEPS (100000), SEEDS (4),
+# EVAL_EPISODES (5: one episode per seed, Dreamer's and the default, swung seed 0 from 100 to 11 to
+# 174 across three evaluations; the episodes run in parallel, nearly free on a GPU), EXTRA (more
+# train flags).
 set -u
 budget=$1; shift
 [ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, dm_control
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" runs/learn
 STEPS=${STEPS:-100000}; SEEDS=${SEEDS:-4}; EXTRA=${EXTRA:-}; PARALLEL=${PARALLEL:-}
+EVAL_EPISODES=${EVAL_EPISODES:-5}
 
 start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing its RUNs in order
   local name=$1; shift
@@ -26,7 +30,7 @@ for r in $*; do
   python3 -c "import json,sys; sys.exit(not json.load(open('\$d/summary.json'))['finished'])" 2>/dev/null && continue
   res=""; [ -d \$d ] && res="--resume"
   python3 -m mjx_infopower.cli train --task \$task --variant \$variant --distractor \$dist \
-    --seeds $SEEDS --env-steps $STEPS --logdir \$d \$res $EXTRA >> runs/learn/\$task-\$variant-\$dist.log 2>&1
+    --seeds $SEEDS --env-steps $STEPS --eval-episodes $EVAL_EPISODES --logdir \$d \$res $EXTRA >> runs/learn/\$task-\$variant-\$dist.log 2>&1
 done
 RUNNER
   setsid nohup bash /tmp/learn_runner_$name.sh > runs/learn/runner_$name.log 2>&1 < /dev/null &
