@@ -132,7 +132,7 @@ def test_full_model_never_contacts_an_excluded_pair_and_c_steps_match():
       qmin, qmax = np.minimum(qmin, q), np.maximum(qmax, q)
       np.testing.assert_array_equal(df.qpos, dp.qpos)
       np.testing.assert_array_equal(df.qvel, dp.qvel)
-  # Not vacuous: it falls and lands, and every leg joint sweeps most of its range (kept
+  # Not vacuous: it falls and lands, and every hinge sweeps over 40% of its range (kept
   # self-contacts are rare in rollouts: none in 16,000 such substeps).
   assert floor_contacts > 1000, floor_contacts
   lo_r, hi_r = full.jnt_range[hinges].T
