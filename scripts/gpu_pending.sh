@@ -20,13 +20,15 @@ encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts
   --out "$OUT/prof_s8_enc.json"; }
 update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
   --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"; }
-# One seed, f32, with XLA's while loops as CUDA-graph conditional nodes (+WHILE,+CONDITIONAL)
-# against the default, same machine. The one-seed update is ~130 sequential scan steps (observe 50
-# + imagine 15, forward and backward), each several small kernels: if launch and loop overhead is a
-# large share of its 23.8 ms (scan unroll 5 bought 17%), graphs should cut it (prediction: 10-30%).
+# XLA's while loops as CUDA-graph conditional nodes (no host round trip per scan step)
+CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
+# One seed, f32, with and without $CMDBUF, same machine. The one-seed update is ~130 sequential
+# scan steps (observe 50 + imagine 15, forward and backward), each several small kernels: if launch
+# and loop overhead is a large share of its 23.8 ms (scan unroll 5 bought 17%), graphs should cut
+# it (prediction: 10-30%).
 cmdbuf_s1() { local BA="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 0 --iters 30"
   timeout "$1" $BA --out "$OUT/agent_s1_default.json"
-  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout "$1" $BA \
+  XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" timeout "$1" $BA \
     --out "$OUT/agent_s1_cmdbuf_while.json"; }
 case "${1:-1}" in
 1)
@@ -81,12 +83,12 @@ case "${1:-1}" in
   # the rest of 3 after 5: the graphs with bf16 + unroll 5 at one seed and at 8 seeds, the encoder
   # alone at 8 seeds, the trace (in order of value; the call's limit may cut the trace)
   # the fastest one-seed settings known (bf16, scan unroll 5) with and without the graphs
-  for cb in "" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
+  for cb in "" "$CMDBUF"; do
     XLA_FLAGS="${XLA_FLAGS:-} $cb" timeout 110 python3 scripts/bench_agent.py --variants infopower-nwj \
       --dtypes bfloat16 --seeds 0 --unroll 5 --iters 30 --out "$OUT/agent_s1_bf16_u5${cb:+_cmdbuf}.json"
   done
   encoder_s8 150
-  XLA_FLAGS="${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" timeout 150 \
+  XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" timeout 150 \
     python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 --no-single \
     --conv-impl patches --out "$OUT/agent_s8_cmdbuf_while.json"
   timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \

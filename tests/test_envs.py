@@ -295,21 +295,16 @@ def test_shadows_off_changes_only_shading():
 
 def test_render_cli_writes_video_and_grid_and_refuses_bad_input(tmp_path, capsys):
   """`mjx-infopower render`: the mp4 has steps + 1 frames of all envs side by side (1-pixel gaps,
-  padded to even sides: mp4v drops an odd last column), the PNG one row per env; an existing output (without --overwrite) and an empty video folder are one-line
-  errors that write nothing."""
+  padded to even sides: mp4v drops an odd last column), the PNG one row per env; an existing
+  output (without --overwrite) and an empty video folder are one-line errors that write nothing."""
   import cv2
   from mjx_infopower import cli
+  from tests import test_logs_plots
   out = tmp_path / "p.mp4"
   base = ["render", "--task", "cartpole-balance", "--image-size", "16", "--num-envs", "2",
           "--steps", "3", "--scale", "2", "--grid-columns", "2", "--out", str(out)]
   assert cli.main(base) == 0
-  cap = cv2.VideoCapture(str(out))
-  frames = []
-  while True:
-    ok, f = cap.read()
-    if not ok:
-      break
-    frames.append(f)
+  frames = test_logs_plots.read_video(out)
   assert len(frames) == 4 and frames[0].shape[:2] == (32, 2 * 32 + 2), (len(frames), frames[0].shape)
   grid = cv2.imread(str(tmp_path / "p.png"))
   assert grid.shape[:2] == (2 * 32 + 1, 2 * 32 + 1) and np.ptp(grid) > 0   # 1-px white gaps

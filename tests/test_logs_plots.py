@@ -71,21 +71,29 @@ def test_truncate_and_read_partial_or_corrupt(tmp_path):
         logs.read_metrics(str(tmp_path / "nowhere"))
 
 
+def read_video(path) -> list:
+    """Every frame of a video file as OpenCV decodes it (BGR uint8 [H, W, 3])."""
+    cap = cv2.VideoCapture(str(path))
+    assert cap.isOpened(), path
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    cap.release()
+    return frames
+
+
 def test_write_video_frame_count_size_and_colour(tmp_path):
     frames = np.zeros((7, 16, 16, 3), np.uint8)
     frames[..., 0] = 255  # pure red (RGB)
     frames[3, :, :8] = (0, 0, 255)  # left half blue in frame 3
     path = logs.write_video(str(tmp_path / "eval.mp4"), frames, fps=25, scale=4)
     cap = cv2.VideoCapture(path)
-    assert cap.isOpened()
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 7
-    read = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        read.append(frame)
     cap.release()
+    read = read_video(path)
     assert len(read) == 7 and read[0].shape == (64, 64, 3)
     assert read[0][..., 2].mean() > 200 and read[0][..., 0].mean() < 60  # BGR: red channel is last
     assert read[3][32, 8, 0] > 150 and read[3][32, 56, 2] > 150  # blue left, red right

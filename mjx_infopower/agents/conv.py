@@ -146,8 +146,9 @@ class PatchConv(_PatchConvBase):
 # GPU, which never writes patches) and changes only its batching: where the weights carry a
 # vmapped axis, the rule runs one plain conv per index of that axis (a fully unrolled scan up to
 # _UNROLL_MAX seeds, a rolled one beyond); where only the input does (e.g. one agent's weights
-# over many envs), it folds that axis into the conv's batch. The backward pass (custom_vjp) is two more such ops, the input gradient (a
-# transposed conv) and the weight + bias gradient, so vmap(grad(...)) loops the same way.
+# over many envs), it folds that axis into the conv's batch. The backward pass (custom_vjp) is two
+# more such ops, the input gradient (a transposed conv) and the weight + bias gradient, so
+# vmap(grad(...)) loops the same way.
 
 _DN = ("NHWC", "HWIO", "NHWC")
 _UNROLL_MAX = 32
