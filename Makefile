@@ -23,8 +23,11 @@ gl:
 run: install
 	$(VENV)/bin/mjx-infopower train --preset cpu-demo --logdir runs/demo-$$(date +%Y%m%d-%H%M%S)
 
+# The suite is compile-bound and XLA compiles on one thread: two pytest-xdist workers use both of
+# CI's cores. Tests sharing a cached compile stay on one worker (--dist loadgroup, xdist_group).
+TEST_WORKERS ?= 2
 test: install gl
-	$(VPY) -m pytest -q -x --durations=15 tests
+	$(VPY) -m pytest -q -x -n $(TEST_WORKERS) --dist loadgroup --durations=15 tests
 
 test-slow: install gl
 	$(VPY) -m pytest -q -m slow tests

@@ -36,6 +36,12 @@ class Rollout:
   actions: np.ndarray  # [T, B, A]
 
 
+def on_rollouts_worker(task: str):
+  """Mark: run on the pytest-xdist worker that compiles `rollout(task)` (`make test` runs two
+  workers with `--dist loadgroup`), so each task's env is compiled once per suite."""
+  return pytest.mark.xdist_group(f"rollout-{task}")
+
+
 @functools.lru_cache(maxsize=None)
 def rollout(task: str) -> Rollout:
   """Reset B envs and take T random-action steps, action_repeat=1, in one jitted program."""
@@ -61,8 +67,8 @@ SIBLINGS = {"walker-stand": "walker-walk", "walker-run": "walker-walk", "hopper-
             "quadruped-run": "quadruped-walk"}
 
 
-@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.slow) if t in SIBLINGS else t
-                                  for t in sorted(envs.TASKS)])
+@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.slow) if t in SIBLINGS else
+                                  pytest.param(t, marks=on_rollouts_worker(t)) for t in sorted(envs.TASKS)])
 def test_task_resets_steps_renders(task):
   r = rollout(task)
   env, s0, ss = r.env, r.first, r.states
@@ -128,6 +134,7 @@ def cartpole():
   return env, reset, step, render
 
 
+@on_rollouts_worker("cartpole-balance_sparse")
 def test_nested_vmap_and_action_repeat_matches_two_control_steps():
   env, reset, step, _ = cartpole()
   s0 = reset(_keys(3))
@@ -156,6 +163,7 @@ def test_action_repeat_renders_once_per_agent_step():
   assert len(calls) == 2, f"step rendered {len(calls) - 1} times"
 
 
+@on_rollouts_worker("cartpole-balance_sparse")
 def test_obs_is_the_state_the_agent_is_in():
   env, reset, step, render = cartpole()
   s = step(reset(_keys(4)), jnp.ones((2, 2, 1)))
@@ -164,6 +172,7 @@ def test_obs_is_the_state_the_agent_is_in():
   assert frames["segmentation"].dtype == np.int32 and frames["segmentation"].shape == (2, 2, SIZE, SIZE)
 
 
+@on_rollouts_worker("cartpole-balance_sparse")
 def test_auto_reset_starts_a_new_episode():
   env, reset, step, render = cartpole()
   s0 = reset(_keys(5))
@@ -187,6 +196,7 @@ def test_auto_reset_starts_a_new_episode():
   assert not nxt.info["first"].any() and (nxt.info["steps"] == 1).all()
 
 
+@on_rollouts_worker("walker-walk")
 def test_substeps_equal_mjx_step():
   """step1(step2(.)) repeated == mjx.step repeated (then step1), on walker (contacts, Euler)."""
   task = envs.TASKS["walker-walk"]
@@ -229,6 +239,7 @@ def test_distractor_is_composited_where_background():
   assert (s1.info["distractor"].steps == s0.info["distractor"].steps + 1).all()
 
 
+@on_rollouts_worker("quadruped-walk")
 def test_quadruped_initial_height_is_dm_controls():
   """Our analytic non-contacting height == dm_control's 1 cm search, same orientations."""
   from dm_control import suite  # pylint: disable=g-import-not-at-top
@@ -241,7 +252,8 @@ def test_quadruped_initial_height_is_dm_controls():
     assert physics.data.ncon == 0
 
 
-@pytest.mark.parametrize("task", ["ball_in_cup-catch", "finger-spin"])
+@pytest.mark.parametrize("task", [pytest.param(t, marks=on_rollouts_worker(t))
+                                  for t in ["ball_in_cup-catch", "finger-spin"]])
 def test_initial_states_do_not_penetrate(task):
   """dm_control rejects penetrating initial states; so do we (checked with MuJoCo's collision)."""
   from dm_control import suite  # pylint: disable=g-import-not-at-top
@@ -253,6 +265,7 @@ def test_initial_states_do_not_penetrate(task):
     assert physics.data.ncon == 0, (task, qpos)
 
 
+@on_rollouts_worker("ball_in_cup-catch")
 def test_auto_reset_spare_is_refilled_with_accepted_states():
   """ball_in_cup keeps a spare initial state for auto-reset: used on a new episode, then refilled
   one candidate per step with non-penetrating states only."""
