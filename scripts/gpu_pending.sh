@@ -26,8 +26,10 @@ CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
 # scan steps (observe 50 + imagine 15, forward and backward), each several small kernels: if launch
 # and loop overhead is a large share of its 23.8 ms (scan unroll 5 bought 17%), graphs should cut
 # it (prediction: 10-30%).
+# The default run also times cuDNN's convs (`lax`) at one seed, where no vmap groups them: the
+# encoder was 8.4 of the 24.3 ms with the patch convs (fifth session).
 cmdbuf_s1() { local BA="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 0 --iters 30"
-  timeout "$1" $BA --out "$OUT/agent_s1_default.json"
+  timeout "$1" $BA --conv-impl patches,lax --out "$OUT/agent_s1_default.json"
   XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" timeout "$1" $BA \
     --out "$OUT/agent_s1_cmdbuf_while.json"; }
 case "${1:-1}" in
@@ -76,7 +78,7 @@ case "${1:-1}" in
   # (in order of value, so a call cut short keeps the first ones)
   cartpole_8192 130
   update_s8 190
-  cmdbuf_s1 100
+  cmdbuf_s1 120
   kernel_tests 60
   ;;
 6)
