@@ -30,7 +30,7 @@ test: install gl
 	$(VPY) -m pytest -q -x -n $(TEST_WORKERS) --dist loadgroup --durations=15 tests
 
 test-slow: install gl
-	$(VPY) -m pytest -q -m slow tests
+	$(VPY) -m pytest -q -m slow -n $(TEST_WORKERS) --dist loadgroup tests
 
 clean:
 	rm -rf $(VENV) build *.egg-info
