@@ -51,8 +51,8 @@ def _sibling_rewards(task: str, data, actions):
   return np.asarray(jax.jit(jax.vmap(lambda d, a: reward(d, a)[0]))(data, actions))
 
 
-@pytest.mark.parametrize("task", [
-    pytest.param(t, marks=test_envs.on_rollouts_worker(test_envs.SIBLINGS.get(t, t))) for t in sorted(envs.TASKS)])
+@pytest.mark.parametrize("task", [pytest.param(t, marks=test_envs.on_rollouts_worker(test_envs.SIBLINGS.get(t, t)))
+                                  for t in sorted(envs.TASKS)])
 def test_reward_matches_dm_control(task):
   sibling = test_envs.SIBLINGS.get(task)
   r = test_envs.rollout(sibling or task)
