@@ -37,8 +37,9 @@ class Rollout:
 
 
 def on_rollouts_worker(task: str):
-  """Mark: run on the pytest-xdist worker that compiles `rollout(task)` (`make test` runs two
-  workers with `--dist loadgroup`), so each task's env is compiled once per suite."""
+  """Mark: run on the pytest-xdist worker that compiles `rollout(task)` (and, for cartpole, the
+  `cartpole()` programs), so each is compiled once per suite (`make test`: two workers,
+  `--dist loadgroup`)."""
   return pytest.mark.xdist_group(f"rollout-{task}")
 
 
@@ -67,8 +68,8 @@ SIBLINGS = {"walker-stand": "walker-walk", "walker-run": "walker-walk", "hopper-
             "quadruped-run": "quadruped-walk"}
 
 
-@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.slow) if t in SIBLINGS else
-                                  pytest.param(t, marks=on_rollouts_worker(t)) for t in sorted(envs.TASKS)])
+@pytest.mark.parametrize("task", [pytest.param(t, marks=pytest.mark.slow if t in SIBLINGS else on_rollouts_worker(t))
+                                  for t in sorted(envs.TASKS)])
 def test_task_resets_steps_renders(task):
   r = rollout(task)
   env, s0, ss = r.env, r.first, r.states
