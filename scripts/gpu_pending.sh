@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the most
-# valuable pieces of 1 and 3 in one call, 6 = the rest of 3 after it) with carry
+# valuable pieces of 1 and 3 in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2 after 1) with carry
 # [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
@@ -95,5 +95,12 @@ case "${1:-1}" in
     --conv-impl patches --out "$OUT/agent_s8_cmdbuf_while.json"
   timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
     --out "$OUT/prof_s8.json"
+  ;;
+7)
+  # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
+  # 8192, whose GPU compile was never timed, first with the longest limit)
+  timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
+  timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
+  timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
   ;;
 esac
