@@ -3,32 +3,14 @@
 Used for the random prefill, for collection with the exploring policy and for evaluation. The
 trainer never relies on the env's auto-reset: each episode starts from `env.reset` (docs/INTERFACES.md).
 Cost: L env steps (each `action_repeat` physics steps and one render) plus L `act` calls.
-
-The env's `reset` / `step` are called through one nested `jax.jit` per env (`traced_once`): JAX
-caches a jitted function's trace and its batching under `vmap`, so the prefill and the collection
-(two programs on the same env) trace MJX once. Tracing is most of a CPU start-up's host time:
-docs/PERF_NOTES.md (fifteenth session).
 """
 
 from __future__ import annotations
 
 from typing import Callable
 
-import weakref
-
 import jax
 import jax.numpy as jnp
-
-_JITTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def traced_once(obj, name: str):
-  """`jax.jit(getattr(obj, name))`, made once per object, so every program that calls it shares
-  the trace (the method must be pure and its non-array arguments hashable)."""
-  table = _JITTED.setdefault(obj, {})
-  if name not in table:
-    table[name] = jax.jit(getattr(obj, name))
-  return table[name]
 
 
 def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
@@ -38,7 +20,7 @@ def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
   action and reward), plus `qpos` / `qvel` after each frame (for the similarity metric) and `done`.
   """
   k_reset, k_run = jax.random.split(rng)
-  s0 = traced_once(env, "reset")(k_reset, level=level)          # level: traced distractor level (ignored without one)
+  s0 = env.reset(k_reset, level=level)          # level: traced distractor level (ignored without one)
   a0 = jnp.zeros((env.action_size,), jnp.float32)
 
   def frame(s, action):
@@ -49,7 +31,7 @@ def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
     s, acarry, prev_a = c
     acarry, action = act_fn(acarry, s.obs, prev_a, s.info["first"], key)
     action = jnp.clip(action, -1.0, 1.0)
-    s = traced_once(env, "step")(s, action)
+    s = env.step(s, action)
     return (s, acarry, action), frame(s, action)
 
   _, traj = jax.lax.scan(step, (s0, carry0, a0), jax.random.split(k_run, n_steps))
