@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower.train import checkpoint, eval_cli, program, rollout, sharding  # noqa: E402
 from mjx_infopower.train import config as config_lib  # noqa: E402
 
@@ -33,7 +34,9 @@ def main(argv=None) -> int:
   p.add_argument("--seed-index", type=int, default=0, help="which of the run's seeds")
   p.add_argument("--episode-seed", type=int, default=7, help="PRNG seed of the episode")
   p.add_argument("--out", default=None, help="also write the results as JSON here")
+  outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  outputs.check_new(p, args, args.out)
 
   path, meta = eval_cli.checkpoint_path(args.logdir, args.checkpoint)
   cfg = config_lib.TrainConfig.from_dict(meta["config"]).check()
