@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the most
-# valuable pieces of 1 and 3 in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2 after 1) with carry
-# [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
+# valuable pieces of 1 and 3 in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2
+# after 1) with carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
 # limit still returns what it measured. Each step has its own limit so one slow step cannot eat the
