@@ -47,7 +47,12 @@ def main(argv=None) -> int:
   keys = sharding.put(program.seed_keys(cfg), sh)
   lay = lambda t: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), t)
   fields = {"agent": lay(jax.eval_shape(jax.vmap(agent.init), keys)), "rng": lay(keys)}
-  state = checkpoint.restore_fields(path, fields, None)
+
+  def whole_state():   # only for an orbax without partial restore (as in mjx-infopower eval)
+    init_fn = program.make_phases(cfg, env, program.make_env(cfg, "test"), agent)["init"]
+    hp = sharding.put(program.per_seed_hparams(cfg), sh)
+    return lay(jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp))
+  state = checkpoint.restore_fields(path, fields, whole_state)
   params = jax.tree.map(lambda x: x[args.seed_index], state["agent"].params)
   L = cfg.episode_len(env.episode_length)
   level = jnp.int32(cfg.per_seed.get("level", [cfg.level] * cfg.seeds)[args.seed_index])
