@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from mjx_infopower import outputs  # noqa: E402
-from mjx_infopower.train import checkpoint, eval_cli, program, rollout, sharding  # noqa: E402
+from mjx_infopower.train import eval_cli, program, rollout, sharding  # noqa: E402
 from mjx_infopower.train import config as config_lib  # noqa: E402
 
 
@@ -40,22 +40,15 @@ def main(argv=None) -> int:
 
   path, meta = eval_cli.checkpoint_path(args.logdir, args.checkpoint)
   cfg = config_lib.TrainConfig.from_dict(meta["config"]).check()
+  if not 0 <= args.seed_index < cfg.seeds:
+    p.error(f"--seed-index {args.seed_index} is out of range: the run has {cfg.seeds} seed(s)")
   env = program.make_env(cfg, "train")
   agent = program.make_agent(cfg, env)
-  mesh = sharding.make_mesh(cfg.seeds)
-  sh = sharding.seed_sharding(mesh)
-  keys = sharding.put(program.seed_keys(cfg), sh)
-  lay = lambda t: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), t)
-  fields = {"agent": lay(jax.eval_shape(jax.vmap(agent.init), keys)), "rng": lay(keys)}
-
-  def whole_state():   # only for an orbax without partial restore (as in mjx-infopower eval)
-    init_fn = program.make_phases(cfg, env, program.make_env(cfg, "test"), agent)["init"]
-    hp = sharding.put(program.per_seed_hparams(cfg), sh)
-    return lay(jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp))
-  state = checkpoint.restore_fields(path, fields, whole_state)
+  state = eval_cli.restore_agent(path, cfg, env, program.make_env(cfg, "test"), agent,
+                                 sharding.make_mesh(cfg.seeds))
   params = jax.tree.map(lambda x: x[args.seed_index], state["agent"].params)
   L = cfg.episode_len(env.episode_length)
-  level = jnp.int32(cfg.per_seed.get("level", [cfg.level] * cfg.seeds)[args.seed_index])
+  level = jnp.int32(eval_cli.seed_levels(cfg)[args.seed_index])
 
   results = {"checkpoint": os.path.abspath(path), "env_steps": int(meta["env_steps"]),
              "task": cfg.task, "variant": cfg.variant}

@@ -80,11 +80,39 @@ def eval_config(cfg: config_lib.TrainConfig, args) -> config_lib.TrainConfig:
   return dataclasses.replace(cfg, **over).check()
 
 
+def seed_levels(cfg: config_lib.TrainConfig) -> list[int]:
+  """Each seed's distractor level in the run (per_seed's, else the config's)."""
+  return [int(x) for x in cfg.per_seed.get("level", [cfg.level] * cfg.seeds)]
+
+
 def _levels(cfg: config_lib.TrainConfig, args) -> list[int]:
   """Each seed's distractor level in the evaluation: --level, else the run's (per seed)."""
   if args.level is not None:
     return [args.level] * cfg.seeds
-  return [int(x) for x in cfg.per_seed.get("level", [cfg.level] * cfg.seeds)]
+  return seed_levels(cfg)
+
+
+def restore_agent(path: str, cfg: config_lib.TrainConfig, env, eval_env, agent, mesh) -> dict:
+  """{"agent": TrainState, "rng": keys} of the checkpoint at `path`, every leaf laid out over
+  `mesh`'s seed axis; the replay is not read."""
+  import jax
+
+  from mjx_infopower.train import program
+  from mjx_infopower.train import sharding
+
+  sh = sharding.seed_sharding(mesh)
+  keys = sharding.put(program.seed_keys(cfg), sh)
+  laid_out = lambda tree: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), tree)
+  # RunState.agent is agent.init's state (per-seed hparams keep its shapes), RunState.rng a key
+  # like the seed keys: their shapes without tracing init_fn, whose prefill traces the env (~11 s
+  # of a 47 s CPU eval); the whole state's shapes only for an orbax without partial restore
+  fields = {"agent": laid_out(jax.eval_shape(jax.vmap(agent.init), keys)), "rng": laid_out(keys)}
+
+  def whole_state():
+    init_fn = program.make_phases(cfg, env, eval_env, agent)["init"]
+    hp = sharding.put(program.per_seed_hparams(cfg), sh)
+    return laid_out(jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp))
+  return checkpoint.restore_fields(path, fields, whole_state)
 
 
 def output_name(iteration: int, cfg: config_lib.TrainConfig, args) -> str:
@@ -132,18 +160,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
 
   mesh = sharding.make_mesh(cfg.seeds)
   sh = sharding.seed_sharding(mesh)
-  keys = sharding.put(program.seed_keys(cfg), sh)
-  laid_out = lambda tree: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), tree)
-  # RunState.agent is agent.init's state (per-seed hparams keep its shapes), RunState.rng a key
-  # like the seed keys: their shapes without tracing init_fn, whose prefill traces the env (~11 s
-  # of a 47 s CPU eval); the whole state's shapes only for an orbax without partial restore
-  fields = {"agent": laid_out(jax.eval_shape(jax.vmap(agent.init), keys)), "rng": laid_out(keys)}
-
-  def whole_state():
-    init_fn = program.make_phases(cfg, env, eval_env, agent)["init"]
-    hp = sharding.put(program.per_seed_hparams(cfg), sh)
-    return laid_out(jax.eval_shape(sharding.jit_seeds(init_fn, mesh), keys, hp))
-  state = checkpoint.restore_fields(path, fields, whole_state)
+  state = restore_agent(path, cfg, env, eval_env, agent, mesh)
   levels = np.asarray(_levels(cfg, args), np.int32)
 
   def one_seed(params, rng, level):
