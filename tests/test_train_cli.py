@@ -9,6 +9,7 @@ import sys
 
 import pytest
 
+from mjx_infopower import cli as top_cli
 from mjx_infopower.train import cli
 from mjx_infopower.train import config
 
@@ -71,6 +72,35 @@ def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_lev
     cli.fast_compile_flags(f"{lvl}=2", None, True)
 
 
+def test_compile_cache_dir_precedence(tmp_path):
+  resolve = top_cli.compile_cache_dir
+  env = {"JAX_COMPILATION_CACHE_DIR": "/env/jax", "XDG_CACHE_HOME": "/xdg", "HOME": "/home/u"}
+  assert resolve(None, True, env) == (None, False)                   # --no-compile-cache wins
+  assert resolve("/flag/c", True, env) == (None, False)
+  assert resolve("/flag/c", False, env) == ("/flag/c", False)         # then --compile-cache
+  assert resolve(None, False, env) == ("/env/jax", False)             # then JAX's own variable
+  assert resolve(None, False, {**env, "JAX_COMPILATION_CACHE_DIR": ""}) == ("/xdg/mjx_infopower/jax", True)
+  path, default = resolve(None, False, {})
+  assert default and path.endswith(os.path.join(".cache", "mjx_infopower", "jax"))
+  # applied in a fresh process (this one's cache is conftest's): only our default gets the limit
+  code = ("import argparse, jax; from mjx_infopower import cli; a = argparse.Namespace(compile_cache={!r}, "
+          "no_compile_cache={!r}); print(cli.configure_compile_cache(a), jax.config.jax_compilation_cache_dir, "
+          "jax.config.jax_compilation_cache_max_size, jax.config.jax_enable_compilation_cache)")
+  env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+  env.update(XDG_CACHE_HOME=str(tmp_path), PYTHONPATH=ROOT)
+  run = lambda flag, off: subprocess.run([sys.executable, "-c", code.format(flag, off)], env=env, cwd=ROOT,
+                                         capture_output=True, text=True, timeout=120).stdout.split()
+  default = str(tmp_path / "mjx_infopower" / "jax")
+  assert run(None, False) == [default, default, str(top_cli.DEFAULT_CACHE_MAX_BYTES), "True"]
+  mine = str(tmp_path / "mine")
+  assert run(mine, False) == [mine, mine, "-1", "True"] and os.path.isdir(mine)
+  assert run(mine, True)[0] == "None" and run(mine, True)[-1] == "False"
+  p = argparse.ArgumentParser()
+  top_cli.add_compile_cache_arguments(p)
+  a = p.parse_args(["--compile-cache", "c", "--no-compile-cache"])
+  assert a.compile_cache == "c" and a.no_compile_cache
+
+
 def test_debug_preset_end_to_end(tmp_path):
   logdir = str(tmp_path / "run")
   # conftest's -O0 taken out of XLA_FLAGS: the debug preset's --fast-compile default puts it back
@@ -83,6 +113,7 @@ def test_debug_preset_end_to_end(tmp_path):
   r = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
   assert r.returncode == 0, r.stderr[-4000:]
   assert "[train] fast compile: XLA_FLAGS=" in r.stdout, r.stdout[:2000]
+  assert f"[train] compile cache: {env['JAX_COMPILATION_CACHE_DIR']}" in r.stderr, r.stderr[:2000]
   assert "ETA" in r.stdout and "fps" in r.stdout and "eval/return" in r.stdout, r.stdout[-2000:]
   cfg = json.load(open(os.path.join(logdir, "config.json")))
   assert cfg["task"] == config.PRESETS["debug"]["task"]
