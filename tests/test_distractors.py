@@ -167,6 +167,21 @@ def test_jit_vmap_nested_and_traced_level():
     assert diff[0, 0] < diff[0, 2] and diff[1, 2] < diff[1, 0]
 
 
+def test_videos_as_a_jit_argument_equal_the_closed_over_videos():
+    videos = _bank(V=3, F=5, size=16)
+    dist = playback.Distractor(videos, ground_plane_alpha=0.5)
+    rgb, seg = _scene(16)
+    d = dist.advance(dist.init(jax.random.key(3)), jax.random.key(4))
+    closed = jax.jit(lambda s: dist.composite(s, rgb, seg, (0,)))(d)
+    as_arg = jax.jit(lambda v, s: dist.with_videos(v).composite(s, rgb, seg, (0,)))(jnp.asarray(videos), d)
+    np.testing.assert_array_equal(as_arg, closed)
+    assert dist.videos.shape == videos.shape and not isinstance(dist.videos, jax.core.Tracer)  # untouched
+    with pytest.raises(ValueError, match="do not match"):
+        dist.with_videos(videos[:, :2])
+    with pytest.raises(ValueError, match="do not match"):
+        dist.with_videos(videos.astype(np.int32))
+
+
 # -- procedural source ---------------------------------------------------------------------------
 def test_procedural_deterministic_correlated_natural_spectrum():
     a = procedural.videos(0, [0, 1], frames=12, size=32)

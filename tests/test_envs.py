@@ -238,6 +238,16 @@ def test_distractor_is_composited_where_background():
   np.testing.assert_array_equal(obs[body], rgb[body])
   assert (obs[background] != rgb[background]).any(), "no video behind the agent"
   assert (s1.info["distractor"].steps == s0.info["distractor"].steps + 1).all()
+  # the videos as an input of the program (train/loop.py's form) give the same frames
+  consts = env.constants()
+  assert set(consts) == {"videos"} and consts["videos"].shape[1] == 8   # the train split's videos
+  bound = jax.jit(lambda c, k: jax.vmap(env.with_constants(c).reset)(k).obs)(consts, keys)
+  np.testing.assert_array_equal(bound, s0.obs)
+  assert env.with_constants(consts).distractor is not env.distractor and env.distractor.videos is consts["videos"]
+  with pytest.raises(ValueError, match="do not match"):
+    env.with_constants({})
+  clean_env = envs.make("cartpole-balance_sparse", image_size=SIZE)
+  assert clean_env.constants() == {} and clean_env.with_constants({}).distractor is None
 
 
 @on_rollouts_worker("quadruped-walk")

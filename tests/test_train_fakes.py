@@ -2,6 +2,8 @@
 for the training program), and a check that they keep to that contract."""
 from __future__ import annotations
 
+import copy
+
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -21,18 +23,32 @@ class FakeState:
 class FakeEnv:
   """A point mass on a line drawn as a bright column; reward = closeness to the centre."""
 
-  def __init__(self, image_size=8, episode_length=6, action_size=2):
+  def __init__(self, image_size=8, episode_length=6, action_size=2, background=None):
     self.image_size = image_size
     self.episode_length = episode_length
     self.action_size = action_size
     self.mj_model = None
     self.camera = 0
+    # optional uint8 [S, S, 3] added to every frame: a large static array like PixelEnv's videos,
+    # with the same constants() / with_constants() pair
+    self.background = background
+
+  def constants(self):
+    return {} if self.background is None else {"background": self.background}
+
+  def with_constants(self, constants):
+    out = copy.copy(self)
+    if self.background is not None:
+      out.background = constants["background"]
+    return out
 
   def _obs(self, data, level):
     cols = jnp.arange(self.image_size)
     x = (jnp.tanh(data[0]) + 1) / 2 * (self.image_size - 1)
     col = jnp.clip(255 - 60 * jnp.abs(cols - x), 0, 255)
     img = jnp.broadcast_to(col[None, :, None], (self.image_size, self.image_size, 3))
+    if self.background is not None:
+      img = jnp.maximum(img, self.background.astype(jnp.float32) / 2)
     return (img * (level / 3.0)).astype(jnp.uint8)
 
   def reset(self, rng, level=None):

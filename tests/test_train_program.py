@@ -85,3 +85,40 @@ def test_k_envs_per_seed_fill_the_replay_in_episode_order():
   # the two parallel episodes of an iteration differ (own reset keys and noise)
   obs = np.asarray(state.replay.obs[28:42]).reshape(2, 7, -1)
   assert not np.array_equal(obs[0], obs[1])
+
+
+def test_constants_as_inputs_equal_closed_over_constants():
+  """loop.py's form (program.make_train_with_constants + sharding.jit_seeds_with_constants: the
+  envs' large static arrays passed to the executable) computes what make_train's closures do, and
+  the array is an input of the lowered program, not a constant in it."""
+  from mjx_infopower.train import sharding
+  cfg = _cfg()
+  bg = np.random.default_rng(0).integers(0, 255, (8, 8, 3), dtype=np.uint8)
+  envs = FakeEnv(background=bg), FakeEnv(background=255 - bg)
+  keys, hp = program.seed_keys(cfg), program.per_seed_hparams(cfg)
+  init_fn, iteration_fn, eval_fn = program.make_train(cfg, *envs, FakeAgent())
+  ref = jax.jit(jax.vmap(init_fn))(keys, hp)
+  ref_it, ref_m = jax.jit(jax.vmap(iteration_fn))(ref)
+  ref_ev = jax.jit(jax.vmap(eval_fn))(ref_it)
+
+  consts, init_c, iteration_c, eval_c = program.make_train_with_constants(cfg, *envs, FakeAgent())
+  assert set(consts) == {"train", "eval"} and set(consts["train"]) == {"background"}
+  mesh = sharding.make_mesh(cfg.seeds)
+  init_v = sharding.jit_seeds_with_constants(init_c, consts, mesh)
+  iter_v = sharding.jit_seeds_with_constants(iteration_c, consts, mesh, donate=True)
+  eval_v = sharding.jit_seeds_with_constants(eval_c, consts, mesh)
+  shapes = jax.eval_shape(init_v, keys, hp)
+  state = init_v(keys, hp)
+  assert jax.tree.map(lambda s: s.shape, shapes) == jax.tree.map(lambda x: x.shape, state)
+  np.testing.assert_array_equal(state.replay.obs, ref.replay.obs)   # the background is drawn
+  state, m = iter_v.lower(state).compile()(state)                   # the loop's compile-ahead path
+  ev = eval_v(state)
+  jax.tree.map(np.testing.assert_array_equal, (state, m, ev), (ref_it, ref_m, ref_ev))
+
+  # a 64 KB random array: in the lowered text of the closure form, not of the input form
+  big = np.random.default_rng(1).integers(0, 255, (128, 128, 4), dtype=np.uint8)
+  f = lambda c, x: c["b"][x % 128].astype(jnp.int32).sum()
+  closed = jax.jit(lambda x: f({"b": jnp.asarray(big)}, x)).lower(1).as_text()
+  as_input = sharding.jit_seeds_with_constants(f, {"b": big}, mesh)
+  text = as_input.lower(jnp.ones(cfg.seeds, jnp.int32)).as_text()
+  assert len(closed) > big.nbytes and len(text) < big.nbytes / 10, (len(closed), len(text))

@@ -12,6 +12,7 @@ levels L1/L2/L3 are centred distractor windows of 32x32, 40x40 and 64x64 pixels 
 """
 from __future__ import annotations
 
+import copy
 from typing import Sequence
 
 import jax
@@ -103,6 +104,16 @@ class Distractor:
     def __repr__(self):
         return (f"Distractor(kind={self.kind!r}, videos={tuple(self.videos.shape)}, level={self.level}, "
                 f"ground_plane_alpha={self.ground_plane_alpha}, switch_every={self.switch_every})")
+
+    def with_videos(self, videos) -> "Distractor":
+        """A copy playing `videos` (same shape and dtype; may be a tracer): lets a jitted program
+        take the videos as an argument instead of closing over them as a constant."""
+        if tuple(videos.shape) != tuple(self.videos.shape) or videos.dtype != self.videos.dtype:
+            raise ValueError(f"videos {videos.dtype}{tuple(videos.shape)} do not match this distractor's "
+                             f"{self.videos.dtype}{tuple(self.videos.shape)}")
+        out = copy.copy(self)
+        out.videos = videos
+        return out
 
     # -- playback --------------------------------------------------------------------------
     def _pick(self, rng, exclude=None):

@@ -24,6 +24,7 @@ per episode and does not rely on auto-reset.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import jax
@@ -126,6 +127,21 @@ class PixelEnv:
   @property
   def distractor(self):
     return self._distractor
+
+  def constants(self) -> dict:
+    """The env's large static arrays (the distractor videos), for `with_constants`."""
+    return {} if self._distractor is None else {"videos": self._distractor.videos}
+
+  def with_constants(self, constants: dict) -> "PixelEnv":
+    """A shallow copy using `constants` (as from `constants()`, possibly traced). A jitted program
+    that takes them as an argument keeps them out of its executable: a 55 MB video set costs
+    ~3.4 s of CPU compile per program as a constant (docs/PERF_NOTES.md, sixteenth session)."""
+    if set(constants) != set(self.constants()):
+      raise ValueError(f"constants {sorted(constants)} do not match this env's {sorted(self.constants())}")
+    out = copy.copy(self)
+    if self._distractor is not None:
+      out._distractor = self._distractor.with_videos(constants["videos"])
+    return out
 
   @property
   def action_size(self) -> int:

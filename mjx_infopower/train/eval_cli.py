@@ -163,15 +163,17 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   state = restore_agent(path, cfg, env, eval_env, agent, mesh)
   levels = np.asarray(_levels(cfg, args), np.int32)
 
-  def one_seed(params, rng, level):
+  def one_seed(videos, params, rng, level):
     rng = program.eval_key(rng)                           # the training loop's evaluation key
     if args.eval_seed:
       rng = jax.random.fold_in(rng, args.eval_seed)
-    return evaluate.evaluate(ecfg, eval_env, agent, params, rng, level, L, per_episode=True)
+    return evaluate.evaluate(ecfg, program.with_env_constants(eval_env, videos), agent, params, rng,
+                             level, L, per_episode=True)
 
   t0 = time.time()
-  out = sharding.to_host(sharding.jit_seeds(one_seed, mesh)(
-      state["agent"].params, state["rng"], sharding.put(levels, sh)))
+  # the videos as an input, as in training (not a constant compiled into the program)
+  eval_v = sharding.jit_seeds_with_constants(one_seed, program.env_constants(eval_env), mesh)
+  out = sharding.to_host(eval_v(state["agent"].params, state["rng"], sharding.put(levels, sh)))
   seconds = time.time() - t0
   iteration = int(meta["iteration"])
   json_path = args.out or default_out(args)

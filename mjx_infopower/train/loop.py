@@ -104,16 +104,17 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   env = env_factory(cfg, "train")
   eval_env = env_factory(cfg, "test")
   agent = agent_factory(cfg, env)
-  init_fn, iteration_fn, eval_fn = program.make_train(cfg, env, eval_env, agent)
+  # the distractor videos enter the programs as an input, not as constants compiled into them
+  consts, init_fn, iteration_fn, eval_fn = program.make_train_with_constants(cfg, env, eval_env, agent)
   L = env.episode_length
   n_iter = cfg.num_iterations(L)
   eval_period = cfg.eval_period(L)
 
   mesh = sharding.make_mesh(cfg.seeds)
   n_dev = mesh.devices.size
-  init_v = sharding.jit_seeds(init_fn, mesh)
-  iter_v = sharding.jit_seeds(iteration_fn, mesh, donate=True)
-  eval_v = sharding.jit_seeds(eval_fn, mesh)
+  init_v = sharding.jit_seeds_with_constants(init_fn, consts, mesh)
+  iter_v = sharding.jit_seeds_with_constants(iteration_fn, consts, mesh, donate=True)
+  eval_v = sharding.jit_seeds_with_constants(eval_fn, consts, mesh)
   sh = sharding.seed_sharding(mesh)
   keys = sharding.put(program.seed_keys(cfg), sh)
   hp = sharding.put(program.per_seed_hparams(cfg), sh)

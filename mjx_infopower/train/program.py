@@ -90,6 +90,32 @@ def make_train(cfg: config_lib.TrainConfig, env=None, eval_env=None, agent=None)
   return phases["init"], phases["iteration"], phases["eval"]
 
 
+def make_train_with_constants(cfg: config_lib.TrainConfig, env, eval_env, agent):
+  """(constants, init_fn, iteration_fn, eval_fn): `make_train`'s functions, each taking the envs'
+  large static arrays (the distractor videos of both splits) as a first argument `constants`,
+  unbatched, instead of closing over them. Jitted that way, the videos are an input of the
+  executable rather than a constant compiled into it (docs/PERF_NOTES.md, sixteenth session)."""
+  constants = {"train": env_constants(env), "eval": env_constants(eval_env)}
+
+  def phase(name):
+    def fn(c, *args):
+      envs = with_env_constants(env, c["train"]), with_env_constants(eval_env, c["eval"])
+      return make_phases(cfg, *envs, agent)[name](*args)
+    fn.__name__ = fn.__qualname__ = f"{name}_fn"
+    return fn
+  return constants, phase("init"), phase("iteration"), phase("eval")
+
+
+def env_constants(env) -> dict:
+  """`env.constants()` (PixelEnv: the distractor videos), {} for an env without the method."""
+  return env.constants() if hasattr(env, "constants") else {}
+
+
+def with_env_constants(env, constants: dict):
+  """`env.with_constants(constants)`; an env without the method as it is."""
+  return env.with_constants(constants) if hasattr(env, "with_constants") else env
+
+
 def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
   """init / iteration / eval, plus the iteration's two halves `updates` and `collect` (each
   state -> (state, metrics), for timing them apart in scripts/bench_train.py)."""

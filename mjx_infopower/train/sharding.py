@@ -72,3 +72,44 @@ def jit_seeds(fn, mesh: Mesh, donate: bool = False):
   sh = seed_sharding(mesh)
   return jax.jit(jax.vmap(fn), in_shardings=sh, out_shardings=sh,
                  donate_argnums=(0,) if donate else ())
+
+
+def jit_seeds_with_constants(fn, constants, mesh: Mesh, donate: bool = False) -> "WithConstants":
+  """`jit_seeds` for `fn(constants, *args)`: `constants` (a pytree of arrays the same for every
+  seed, e.g. distractor videos) replicated on every device and passed to the executable as an
+  input, not vmapped; the result is called, lowered and compiled with `*args` alone."""
+  sh, rep = seed_sharding(mesh), NamedSharding(mesh, PartitionSpec())
+
+  def per_seeds(c, args):
+    return jax.vmap(lambda *a: fn(c, *a))(*args)
+  per_seeds.__name__ = per_seeds.__qualname__ = getattr(fn, "__name__", "fn")
+  jitted = jax.jit(per_seeds, in_shardings=(rep, sh), out_shardings=sh,
+                   donate_argnums=(1,) if donate else ())
+  return WithConstants(jitted, put(constants, rep))
+
+
+class WithConstants:
+  """A jitted `f(constants, args)` with its constants bound: `self(*args)`, `self.lower(*args)`
+  (whose `.compile()` is again called with `*args`), and `jax.eval_shape(self, *args)`."""
+
+  def __init__(self, jitted, constants):
+    self._jitted, self._constants = jitted, constants
+    self.__name__ = jitted.__name__
+
+  def __call__(self, *args):
+    return self._jitted(self._constants, args)
+
+  def lower(self, *args):
+    return _Lowered(self._jitted.lower(self._constants, args), self._constants)
+
+
+class _Lowered:
+  def __init__(self, lowered, constants):
+    self._lowered, self._constants = lowered, constants
+
+  def as_text(self) -> str:
+    return self._lowered.as_text()
+
+  def compile(self):
+    exe, constants = self._lowered.compile(), self._constants
+    return lambda *args: exe(constants, args)
