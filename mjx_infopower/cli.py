@@ -32,8 +32,8 @@ def add_compile_cache_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # Our default cache is pruned (least recently used first) above this size, where the `filelock`
-# package JAX's pruning needs is installed (`--preset cpu-demo` writes ~5 MB; programs that close
-# over large arrays, as scripts/ benchmarks do with the distractor videos, write far more).
+# package JAX's pruning needs is installed (`--preset cpu-demo` writes ~5 MB; 207 MB while the
+# distractor videos were constants of its programs).
 DEFAULT_CACHE_MAX_BYTES = 4 * 1024**3
 
 

@@ -122,3 +122,19 @@ def test_constants_as_inputs_equal_closed_over_constants():
   as_input = sharding.jit_seeds_with_constants(f, {"b": big}, mesh)
   text = as_input.lower(jnp.ones(cfg.seeds, jnp.int32)).as_text()
   assert len(closed) > big.nbytes and len(text) < big.nbytes / 10, (len(closed), len(text))
+
+
+def test_a_wrapped_env_keeps_its_arrays_closed_over():
+  """An env whose class lacks constants / with_constants but forwards attributes to an inner env
+  that has them (brax's Wrapper) is not unwrapped by the hoisting: nothing is hoisted."""
+  class Forwarding:
+    def __init__(self, env):
+      self.env = env
+
+    def __getattr__(self, name):
+      return getattr(self.env, name)
+
+  inner = FakeEnv(background=np.zeros((8, 8, 3), np.uint8))
+  wrapped = Forwarding(inner)
+  assert program.env_constants(inner) == {"background": inner.background}
+  assert program.env_constants(wrapped) == {} and program.with_env_constants(wrapped, {}) is wrapped

@@ -163,11 +163,11 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   state = restore_agent(path, cfg, env, eval_env, agent, mesh)
   levels = np.asarray(_levels(cfg, args), np.int32)
 
-  def one_seed(videos, params, rng, level):
+  def one_seed(constants, params, rng, level):
     rng = program.eval_key(rng)                           # the training loop's evaluation key
     if args.eval_seed:
       rng = jax.random.fold_in(rng, args.eval_seed)
-    return evaluate.evaluate(ecfg, program.with_env_constants(eval_env, videos), agent, params, rng,
+    return evaluate.evaluate(ecfg, program.with_env_constants(eval_env, constants), agent, params, rng,
                              level, L, per_episode=True)
 
   t0 = time.time()

@@ -106,14 +106,21 @@ def make_train_with_constants(cfg: config_lib.TrainConfig, env, eval_env, agent)
   return constants, phase("init"), phase("iteration"), phase("eval")
 
 
+def _hoists(env) -> bool:
+  # the env's own class must define the pair: a wrapper forwarding attributes to its inner env
+  # (brax's Wrapper.__getattr__) would otherwise hand back a copy of the inner env, unwrapped
+  return hasattr(type(env), "constants") and hasattr(type(env), "with_constants")
+
+
 def env_constants(env) -> dict:
-  """`env.constants()` (PixelEnv: the distractor videos), {} for an env without the method."""
-  return env.constants() if hasattr(env, "constants") else {}
+  """`env.constants()` (PixelEnv: the distractor videos); {} for an env whose class lacks the
+  constants / with_constants pair (it keeps its arrays closed over)."""
+  return env.constants() if _hoists(env) else {}
 
 
 def with_env_constants(env, constants: dict):
-  """`env.with_constants(constants)`; an env without the method as it is."""
-  return env.with_constants(constants) if hasattr(env, "with_constants") else env
+  """`env.with_constants(constants)`; an env whose class lacks the pair, as it is."""
+  return env.with_constants(constants) if _hoists(env) else env
 
 
 def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
