@@ -83,7 +83,11 @@ def main(argv: list[str] | None = None) -> int:
   args = parser.parse_args(argv)
   if getattr(args, "_missing", None):
     parser.error(f"subcommand {args.command!r} is unavailable: {args._missing}")
-  cache = configure_compile_cache(args)
+  try:
+    cache = configure_compile_cache(args)
+  except OSError as e:
+    parser.error(f"cannot use the compilation cache directory: {e} (--compile-cache DIR, or "
+                 "--no-compile-cache)")
   # stderr: stdout stays the subcommand's own (--print-config prints bare JSON)
   print(f"[{args.command}] compile cache: {cache or 'off'}", file=sys.stderr)
   return int(importlib.import_module(args._module).main(args) or 0)

@@ -72,7 +72,7 @@ def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_lev
     cli.fast_compile_flags(f"{lvl}=2", None, True)
 
 
-def test_compile_cache_dir_precedence(tmp_path):
+def test_compile_cache_dir_precedence(tmp_path, capsys):
   resolve = top_cli.compile_cache_dir
   env = {"JAX_COMPILATION_CACHE_DIR": "/env/jax", "XDG_CACHE_HOME": "/xdg", "HOME": "/home/u"}
   assert resolve(None, True, env) == (None, False)                   # --no-compile-cache wins
@@ -95,6 +95,10 @@ def test_compile_cache_dir_precedence(tmp_path):
   mine = str(tmp_path / "mine")
   assert run(mine, False) == [mine, mine, "-1", "True"] and os.path.isdir(mine)
   assert run(mine, True)[0] == "None" and run(mine, True)[-1] == "False"
+  with pytest.raises(SystemExit) as e:                                # a directory it cannot create
+    top_cli.main(["render", "--compile-cache", "/proc/no-such-dir/c", "--out", str(tmp_path / "v.mp4")])
+  err = capsys.readouterr().err
+  assert e.value.code == 2 and "cannot use the compilation cache directory" in err and "/proc/no-such-dir" in err, err
   p = argparse.ArgumentParser()
   top_cli.add_compile_cache_arguments(p)
   a = p.parse_args(["--compile-cache", "c", "--no-compile-cache"])
