@@ -149,3 +149,33 @@ def test_sigkill_then_resume_real_env_debug_preset(tmp_path):
   a, b = _metrics(full), _metrics(cut)
   assert len(a) == len(b) and max(m["iteration"] for m in a) == 4
   assert a == b
+
+
+def test_memory_estimate_counts_the_replicated_videos_once_per_device():
+  from mjx_infopower.train import memory, program
+  cfg = config.load("debug", **SMALL)
+  env, agent = _factories()["env_factory"](cfg, "train"), _factories()["agent_factory"](cfg, None)
+  init_fn, _, _ = program.make_train(cfg, env, env, agent)
+  hp = {k: v[0] for k, v in program.per_seed_hparams(cfg).items()}
+  shapes = jax.eval_shape(init_fn, jax.random.PRNGKey(0), hp)
+  videos = jax.ShapeDtypeStruct((100, 50, 64, 64, 3), "uint8")       # 61.4 MB, like a 100-video set
+  base = memory.estimate(cfg, shapes, env.episode_length, 1)
+  # the same array given for both splits is counted once
+  est = memory.estimate(cfg, shapes, env.episode_length, 1, shared={"train": videos, "eval": videos})
+  assert est.shared_bytes == 100 * 50 * 64 * 64 * 3
+  assert est.per_device == base.per_device + est.shared_bytes      # once per device, not per seed
+  limit = int((base.per_device + est.shared_bytes) / memory.HEADROOM) - 1   # videos tip it over
+  memory.check(cfg, base, limit, "test", 1)
+  with pytest.raises(MemoryError) as e:
+    memory.check(cfg, est, limit, "test", 1)
+  msg = str(e.value)
+  assert "GiB distractor videos" in msg, msg
+  # the seed count it names fits beside the videos
+  seeds = int(msg.split("--seeds ")[1].split(";")[0])
+  assert seeds == cfg.seeds - 1, msg
+  fewer = config.load("debug", **{**SMALL, "seeds": seeds})
+  memory.check(fewer, memory.estimate(fewer, shapes, env.episode_length, 1, shared={"v": videos}),
+               limit, "test", 1)
+  # videos alone over the limit: no seed count or capacity fits
+  with pytest.raises(MemoryError, match=r"--seeds 0;.*--replay-capacity 0 frames \(none"):
+    memory.check(cfg, est, est.shared_bytes, "test", 1)

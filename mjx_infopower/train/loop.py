@@ -122,7 +122,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   # All seeds' state shapes, allocating nothing; the trace is reused when init_v runs below.
   shapes = jax.eval_shape(init_v, keys, hp)
   one_seed = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), shapes)
-  est = memory.estimate(cfg, one_seed, cfg.episode_len(L), n_dev)
+  est = memory.estimate(cfg, one_seed, cfg.episode_len(L), n_dev, shared=consts)
   limit, source = memory.device_limit_bytes(cfg)
   memory.check(cfg, est, limit, source, n_dev)
   abstract = jax.tree.map(

@@ -6,7 +6,9 @@ params, optimiser states; nothing is allocated) plus an activation estimate for 
   kept for the backward pass, the RSSM and imagination are small beside them), and
 - collection / evaluation: the trajectories K*(L+1) and eval_episodes*(L+1) frames with their
   float copies in the encoder.
-The iteration donates its state, so the state is counted once. `HEADROOM` of the device is kept
+The iteration donates its state, so the state is counted once. The programs' replicated inputs (the
+distractor videos of both splits, `program.make_train_with_constants`) are counted once per device,
+not per seed. `HEADROOM` of the device is kept
 free for XLA's own buffers and fragmentation. The estimate is deliberately simple; it exists to
 turn an out-of-memory crash an hour into a run into a clear message before it starts.
 """
@@ -32,6 +34,7 @@ class Estimate:
   activation_bytes: int     # one seed's iteration temporaries (heuristic)
   frame_bytes: int          # replay bytes per frame (for the capacity that fits)
   seeds_per_device: int
+  shared_bytes: int = 0     # replicated inputs on every device (the distractor videos; exact)
 
   @property
   def per_seed(self) -> int:
@@ -39,7 +42,7 @@ class Estimate:
 
   @property
   def per_device(self) -> int:
-    return self.seeds_per_device * self.per_seed
+    return self.seeds_per_device * self.per_seed + self.shared_bytes
 
 
 def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
@@ -57,9 +60,16 @@ def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
   return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")), "host RAM (no device memory_stats)"
 
 
-def estimate(cfg, shapes, episode_len: int, num_devices: int) -> Estimate:
+def _nbytes(tree) -> int:
+  # each array once: the train and eval envs may share one (a task without a video split)
+  leaves = {id(x): x for x in jax.tree.leaves(tree)}.values()
+  return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in leaves)
+
+
+def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Estimate:
   """Bytes per seed of one seed's `RunState` `shapes` (ShapeDtypeStructs, e.g. from
-  `jax.eval_shape(init_fn, key, hparams)`: nothing allocated) and of one iteration's activations."""
+  `jax.eval_shape(init_fn, key, hparams)`: nothing allocated) and of one iteration's activations;
+  `shared`, the programs' replicated inputs (arrays or shapes), counted once per device."""
   nbytes = lambda tree: sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(tree))
   state_bytes = nbytes(shapes)
   replay_bytes = nbytes(shapes.replay)
@@ -70,7 +80,8 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int) -> Estimate:
   rollout_act = rollout_frames * pixels * (1 + 4)
   return Estimate(state_bytes=state_bytes, replay_bytes=replay_bytes,
                   activation_bytes=update_act + rollout_act, frame_bytes=frame_bytes,
-                  seeds_per_device=math.ceil(cfg.seeds / num_devices))
+                  seeds_per_device=math.ceil(cfg.seeds / num_devices),
+                  shared_bytes=_nbytes(shared) if shared is not None else 0)
 
 
 def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int) -> None:
@@ -78,15 +89,17 @@ def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int) -
   budget = HEADROOM * limit_bytes
   if est.per_device <= budget:
     return
-  max_seeds = int(budget // est.per_seed) * num_devices
-  per_seed_budget = budget / est.seeds_per_device
+  seed_budget = max(budget - est.shared_bytes, 0)     # what the replicated videos leave for seeds
+  max_seeds = int(seed_budget // est.per_seed) * num_devices
+  per_seed_budget = seed_budget / est.seeds_per_device
   non_replay = est.per_seed - est.replay_bytes
   max_capacity = int((per_seed_budget - non_replay) // est.frame_bytes) if per_seed_budget > non_replay else 0
   raise MemoryError(
       f"estimated device memory {est.per_device / GiB:.2f} GiB per device "
       f"({est.seeds_per_device} seeds x ({est.state_bytes / GiB:.3f} GiB state, of which "
-      f"{est.replay_bytes / GiB:.3f} GiB replay, + {est.activation_bytes / GiB:.3f} GiB activations)) "
+      f"{est.replay_bytes / GiB:.3f} GiB replay, + {est.activation_bytes / GiB:.3f} GiB activations)"
+      f" + {est.shared_bytes / GiB:.3f} GiB distractor videos) "
       f"exceeds {HEADROOM:.0%} of the {limit_bytes / GiB:.2f} GiB limit ({source}) on {num_devices} device(s). "
       f"Largest seed count that fits: --seeds {max_seeds}; largest replay capacity that fits "
       f"{cfg.seeds} seeds: --replay-capacity {max_capacity} frames"
-      + ("" if max_capacity > 0 else " (none: shrink the batch or the networks)"))
+      + ("" if max_capacity > 0 else " (none: shrink the batch, the networks or the video set)"))
