@@ -47,13 +47,15 @@ def _time(fn, state, repeats):
 def bench(cfg, repeats):
   env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
   agent = program.make_agent(cfg, env)
-  ph = program.make_phases(cfg, env, eval_env, agent)
+  # the programs as `mjx-infopower train` builds them: the distractor videos an input, not a constant
+  consts, ph = program.make_phases_with_constants(cfg, env, eval_env, agent)
   mesh = sharding.make_mesh(cfg.seeds)
   sh = sharding.seed_sharding(mesh)
-  state = sharding.jit_seeds(ph["init"], mesh)(sharding.put(program.seed_keys(cfg), sh),
-                                               sharding.put(program.per_seed_hparams(cfg), sh))
-  state, t_upd = _time(sharding.jit_seeds(ph["updates"], mesh, donate=True), state, repeats)
-  state, t_col = _time(sharding.jit_seeds(ph["collect"], mesh, donate=True), state, repeats)
+  jit = lambda name, donate=False: sharding.jit_seeds_with_constants(ph[name], consts, mesh, donate=donate)
+  state = jit("init")(sharding.put(program.seed_keys(cfg), sh),
+                      sharding.put(program.per_seed_hparams(cfg), sh))
+  state, t_upd = _time(jit("updates", donate=True), state, repeats)
+  state, t_col = _time(jit("collect", donate=True), state, repeats)
   L = env.episode_length
   env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
   iters = cfg.num_iterations(L)

@@ -95,7 +95,16 @@ def make_train_with_constants(cfg: config_lib.TrainConfig, env, eval_env, agent)
   large static arrays (the distractor videos of both splits) as a first argument `constants`,
   unbatched, instead of closing over them. Jitted that way, the videos are an input of the
   executable rather than a constant compiled into it (docs/PERF_NOTES.md, sixteenth session)."""
+  constants, phases = make_phases_with_constants(cfg, env, eval_env, agent)
+  return constants, phases["init"], phases["iteration"], phases["eval"]
+
+
+def make_phases_with_constants(cfg: config_lib.TrainConfig, env, eval_env, agent):
+  """(constants, phases): every phase of `make_phases` in the form `fn(constants, *args)` (see
+  `make_train_with_constants`), the phases built inside the trace from the envs given the traced
+  constants."""
   constants = {"train": env_constants(env), "eval": env_constants(eval_env)}
+  names = tuple(make_phases(cfg, env, eval_env, agent))     # builds closures only; traces nothing
 
   def phase(name):
     def fn(c, *args):
@@ -103,7 +112,7 @@ def make_train_with_constants(cfg: config_lib.TrainConfig, env, eval_env, agent)
       return make_phases(cfg, *envs, agent)[name](*args)
     fn.__name__ = fn.__qualname__ = f"{name}_fn"
     return fn
-  return constants, phase("init"), phase("iteration"), phase("eval")
+  return constants, {name: phase(name) for name in names}
 
 
 def _hoists(env) -> bool:
