@@ -81,23 +81,30 @@ def bench_ours(task: str, batch: int, mode: str, args) -> dict:
                   distractor=args.distractor if mode == "composite" else None,
                   shadows=bool(args.shadows), render_impl=args.render_impl)
 
-  def one(s, a):
-    if mode == "physics":
-      return env.physics_step(s, a)
-    if mode == "render":
-      s = env.physics_step(s, a)
-      return s.replace(obs=env.renderer.render(s.data)["rgb"])
-    return env.step(s, a)
+  # the distractor videos are an argument of the program, as in the training program (a constant
+  # compiled into it costs seconds of compile: docs/PERF_NOTES.md, sixteenth session)
+  consts = env.constants()
 
-  def run(state, rng):
-    actions = jax.random.uniform(rng, (args.steps, batch, env.action_size), minval=-1, maxval=1)
+  def run(consts, state, rng):
+    e = env.with_constants(consts)
+
+    def one(s, a):
+      if mode == "physics":
+        return e.physics_step(s, a)
+      if mode == "render":
+        s = e.physics_step(s, a)
+        return s.replace(obs=e.renderer.render(s.data)["rgb"])
+      return e.step(s, a)
+
+    actions = jax.random.uniform(rng, (args.steps, batch, e.action_size), minval=-1, maxval=1)
     state, _ = jax.lax.scan(lambda s, a: (jax.vmap(one)(s, a), None), state, actions)
     return state, state.obs
 
-  reset = jax.jit(jax.vmap(env.reset))
-  state = jax.block_until_ready(reset(jax.random.split(jax.random.PRNGKey(0), batch)))
+  reset = jax.jit(jax.vmap(lambda c, k: env.with_constants(c).reset(k), in_axes=(None, 0)))
+  state = jax.block_until_ready(reset(consts, jax.random.split(jax.random.PRNGKey(0), batch)))
   t0 = time.perf_counter()
-  compiled = jax.jit(run, donate_argnums=0).lower(state, jax.random.PRNGKey(1)).compile()
+  run_c = jax.jit(run, donate_argnums=1).lower(consts, state, jax.random.PRNGKey(1)).compile()
+  compiled = lambda state, rng: run_c(consts, state, rng)
   compile_s = time.perf_counter() - t0
   state, _ = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))  # warm-up
   best = float("inf")
