@@ -61,7 +61,7 @@ def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
 
 
 def _nbytes(tree) -> int:
-  # each array once: the train and eval envs may share one (a task without a video split)
+  # each array once (the train and eval envs may share one)
   leaves = {id(x): x for x in jax.tree.leaves(tree)}.values()
   return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in leaves)
 
@@ -70,9 +70,8 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
   """Bytes per seed of one seed's `RunState` `shapes` (ShapeDtypeStructs, e.g. from
   `jax.eval_shape(init_fn, key, hparams)`: nothing allocated) and of one iteration's activations;
   `shared`, the programs' replicated inputs (arrays or shapes), counted once per device."""
-  nbytes = lambda tree: sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(tree))
-  state_bytes = nbytes(shapes)
-  replay_bytes = nbytes(shapes.replay)
+  state_bytes = _nbytes(shapes)
+  replay_bytes = _nbytes(shapes.replay)
   frame_bytes = replay_bytes // shapes.replay.obs.shape[0]
   pixels = cfg.image_size * cfg.image_size * 3
   update_act = ACTIVATION_FACTOR * cfg.batch_size * cfg.seq_len * pixels * 4
