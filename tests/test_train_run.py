@@ -177,5 +177,5 @@ def test_memory_estimate_counts_the_replicated_videos_once_per_device():
   memory.check(fewer, memory.estimate(fewer, shapes, env.episode_length, 1, shared={"v": videos}),
                limit, "test", 1)
   # videos alone over the limit: no seed count or capacity fits
-  with pytest.raises(MemoryError, match=r"--seeds 0;.*--replay-capacity 0 frames \(none"):
+  with pytest.raises(MemoryError, match=r"--seeds 0;.*--replay-capacity 0 frames \(none.*videos alone"):
     memory.check(cfg, est, est.shared_bytes, "test", 1)

@@ -101,4 +101,6 @@ def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int) -
       f"exceeds {HEADROOM:.0%} of the {limit_bytes / GiB:.2f} GiB limit ({source}) on {num_devices} device(s). "
       f"Largest seed count that fits: --seeds {max_seeds}; largest replay capacity that fits "
       f"{cfg.seeds} seeds: --replay-capacity {max_capacity} frames"
-      + ("" if max_capacity > 0 else " (none: shrink the batch, the networks or the video set)"))
+      + ("" if max_capacity > 0 else " (none: shrink the batch, the networks or the video set)")
+      + (f". The distractor videos alone ({est.shared_bytes / GiB:.3f} GiB, on every device) use the "
+         f"budget up: fewer or shorter videos in --video-dir" if est.shared_bytes >= budget else ""))
