@@ -83,6 +83,10 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
                   shared_bytes=_nbytes(shared) if shared is not None else 0)
 
 
+def _seeds(n: int) -> str:
+  return f"{n} seed" + ("" if n == 1 else "s")
+
+
 def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int) -> None:
   """Raises MemoryError naming the largest seed count and replay capacity that would fit."""
   budget = HEADROOM * limit_bytes
@@ -95,12 +99,12 @@ def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int) -
   max_capacity = int((per_seed_budget - non_replay) // est.frame_bytes) if per_seed_budget > non_replay else 0
   raise MemoryError(
       f"estimated device memory {est.per_device / GiB:.2f} GiB per device "
-      f"({est.seeds_per_device} seeds x ({est.state_bytes / GiB:.3f} GiB state, of which "
+      f"({_seeds(est.seeds_per_device)} x ({est.state_bytes / GiB:.3f} GiB state, of which "
       f"{est.replay_bytes / GiB:.3f} GiB replay, + {est.activation_bytes / GiB:.3f} GiB activations)"
       f" + {est.shared_bytes / GiB:.3f} GiB distractor videos) "
       f"exceeds {HEADROOM:.0%} of the {limit_bytes / GiB:.2f} GiB limit ({source}) on {num_devices} device(s). "
       f"Largest seed count that fits: --seeds {max_seeds}; largest replay capacity that fits "
-      f"{cfg.seeds} seeds: --replay-capacity {max_capacity} frames"
+      f"{_seeds(cfg.seeds)}: --replay-capacity {max_capacity} frames"
       + ("" if max_capacity > 0 else " (none: shrink the batch, the networks or the video set)")
       + (f". The distractor videos alone ({est.shared_bytes / GiB:.3f} GiB, on every device) use the "
          f"budget up: fewer or shorter videos in --video-dir" if est.shared_bytes >= budget else ""))
