@@ -51,6 +51,7 @@ def bench(cfg, repeats):
   consts, ph = program.make_phases_with_constants(cfg, env, eval_env, agent)
   mesh = sharding.make_mesh(cfg.seeds)
   sh = sharding.seed_sharding(mesh)
+  consts = sharding.replicate(consts, mesh)     # one copy shared by the three programs
   jit = lambda name, donate=False: sharding.jit_seeds_with_constants(ph[name], consts, mesh, donate=donate)
   state = jit("init")(sharding.put(program.seed_keys(cfg), sh),
                       sharding.put(program.per_seed_hparams(cfg), sh))

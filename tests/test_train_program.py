@@ -138,3 +138,20 @@ def test_a_wrapped_env_keeps_its_arrays_closed_over():
   wrapped = Forwarding(inner)
   assert program.env_constants(inner) == {"background": inner.background}
   assert program.env_constants(wrapped) == {} and program.with_env_constants(wrapped, {}) is wrapped
+
+
+def test_replicate_places_once_and_keeps_placed_arrays():
+  """loop.py replicates the videos once and hands the same arrays to its three programs: an array
+  already replicated is not placed again (on a GPU each placement is a new device buffer)."""
+  from jax.sharding import NamedSharding, PartitionSpec
+  from mjx_infopower.train import sharding
+  mesh = sharding.make_mesh(2)
+  host = {"v": np.arange(12, dtype=np.uint8).reshape(3, 4)}
+  placed = sharding.replicate(host, mesh)
+  assert isinstance(placed["v"], jax.Array)
+  assert placed["v"].sharding.is_equivalent_to(NamedSharding(mesh, PartitionSpec()), 2)
+  np.testing.assert_array_equal(placed["v"], host["v"])
+  assert sharding.replicate(placed, mesh)["v"] is placed["v"]
+  bound = sharding.jit_seeds_with_constants(lambda c, x: x + c["v"].sum(), placed, mesh)
+  assert bound._constants["v"] is placed["v"]
+  np.testing.assert_array_equal(bound(jnp.zeros(2, jnp.int32)), [66, 66])

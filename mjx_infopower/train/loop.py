@@ -112,6 +112,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
 
   mesh = sharding.make_mesh(cfg.seeds)
   n_dev = mesh.devices.size
+  consts = sharding.replicate(consts, mesh)     # one copy on each device, shared by the programs
   init_v = sharding.jit_seeds_with_constants(init_fn, consts, mesh)
   iter_v = sharding.jit_seeds_with_constants(iteration_fn, consts, mesh, donate=True)
   eval_v = sharding.jit_seeds_with_constants(eval_fn, consts, mesh)

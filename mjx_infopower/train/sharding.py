@@ -59,6 +59,19 @@ def put(tree, sharding: NamedSharding):
   return jax.tree.map(one, tree)
 
 
+def replicate(tree, mesh: Mesh):
+  """Arrays the same for every seed (the distractor videos) -> one copy on every device of `mesh`.
+  An array already placed that way is returned as it is, so replicating twice copies nothing (on a
+  GPU every `put` would be a new device buffer)."""
+  rep = NamedSharding(mesh, PartitionSpec())
+
+  def one(x):
+    if isinstance(x, jax.Array) and x.sharding.is_equivalent_to(rep, x.ndim):
+      return x
+    return put(x, rep)
+  return jax.tree.map(one, tree)
+
+
 def to_host(tree):
   """Global (possibly multi-host) arrays -> numpy on every process."""
   if jax.process_count() > 1:
@@ -76,8 +89,9 @@ def jit_seeds(fn, mesh: Mesh, donate: bool = False):
 
 def jit_seeds_with_constants(fn, constants, mesh: Mesh, donate: bool = False) -> "WithConstants":
   """`jit_seeds` for `fn(constants, *args)`: `constants` (a pytree of arrays the same for every
-  seed, e.g. distractor videos) replicated on every device and passed to the executable as an
-  input, not vmapped; the result is called, lowered and compiled with `*args` alone."""
+  seed, e.g. distractor videos) replicated on every device (`replicate`: pass the same replicated
+  tree to several programs to keep one copy) and passed to the executable as an input, not
+  vmapped; the result is called, lowered and compiled with `*args` alone."""
   sh, rep = seed_sharding(mesh), NamedSharding(mesh, PartitionSpec())
 
   def per_seeds(c, args):
@@ -85,7 +99,7 @@ def jit_seeds_with_constants(fn, constants, mesh: Mesh, donate: bool = False) ->
   per_seeds.__name__ = per_seeds.__qualname__ = getattr(fn, "__name__", "fn")
   jitted = jax.jit(per_seeds, in_shardings=(rep, sh), out_shardings=sh,
                    donate_argnums=(1,) if donate else ())
-  return WithConstants(jitted, put(constants, rep))
+  return WithConstants(jitted, replicate(constants, mesh))
 
 
 class WithConstants:
