@@ -1,5 +1,6 @@
 """Seeds sharded over 2 forced CPU devices give the per-seed results of the unsharded run
-(in a subprocess: XLA_FLAGS must be set before jax starts).
+(in a subprocess: XLA_FLAGS must be set before jax starts); the replicated videos reuse the env's
+buffer on its device.
 
 Integer / uint8 / bool leaves (replay frames, counters, RNG keys, first flags) are bitwise equal;
 float leaves agree to ~1e-6 relative, not bitwise: XLA:CPU picks different matmul blockings for a
@@ -34,6 +35,20 @@ plain = run(jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(iteration_fn)), jax.jit
 mesh = sharding.make_mesh(cfg.seeds)
 assert mesh.devices.size == 2
 sh = sharding.seed_sharding(mesh)
+# The env's videos (an array on the default device) keep their buffer as device 0's replicated copy.
+from jax.sharding import NamedSharding, PartitionSpec
+video = jax.numpy.arange(24, dtype=jax.numpy.uint8).reshape(2, 12)
+def through_host(*args):
+  raise AssertionError("replicate copied a device array through the host")
+host_put, sharding.put = sharding.put, through_host    # (on this CPU a host copy aliases anyway)
+rep = sharding.replicate({"v": video}, mesh)["v"]
+sharding.put = host_put
+assert rep.sharding.is_equivalent_to(NamedSharding(mesh, PartitionSpec()), 2), rep.sharding
+shards = {s.device: s.data for s in rep.addressable_shards}
+assert set(shards) == set(jax.devices())
+assert shards[video.devices().pop()].unsafe_buffer_pointer() == video.unsafe_buffer_pointer()
+for data in shards.values():
+  np.testing.assert_array_equal(data, video)
 it = sharding.jit_seeds(iteration_fn, mesh, donate=True)
 s0 = sharding.jit_seeds(init_fn, mesh)(sharding.put(keys, sh), sharding.put(hp, sh))
 assert len(s0.replay.obs.sharding.device_set) == 2, s0.replay.obs.sharding

@@ -62,12 +62,21 @@ def put(tree, sharding: NamedSharding):
 def replicate(tree, mesh: Mesh):
   """Arrays the same for every seed (the distractor videos) -> one copy on every device of `mesh`.
   An array already placed that way is returned as it is, so replicating twice copies nothing (on a
-  GPU every `put` would be a new device buffer)."""
+  GPU every `put` would be a new device buffer), and an array on one device of the mesh stays that
+  device's copy."""
   rep = NamedSharding(mesh, PartitionSpec())
+  devices = list(mesh.devices.flat)
 
   def one(x):
-    if isinstance(x, jax.Array) and x.sharding.is_equivalent_to(rep, x.ndim):
-      return x
+    if isinstance(x, jax.Array):
+      if x.sharding.is_equivalent_to(rep, x.ndim):
+        return x
+      if jax.process_count() == 1 and len(x.devices()) == 1:
+        # An array on one device of the mesh (the env's videos, on the default device) keeps its
+        # buffer as that device's copy; the other devices get a device-to-device copy.
+        (home,) = x.devices()
+        shards = [x if d == home else jax.device_put(x, d) for d in devices]
+        return jax.make_array_from_single_device_arrays(x.shape, rep, shards)
     return put(x, rep)
   return jax.tree.map(one, tree)
 
