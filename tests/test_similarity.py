@@ -155,6 +155,33 @@ def test_state_features():
         similarity.state_features(qpos, jnp.zeros((3, 4)))
 
 
+def test_untracked_root_qpos_and_the_qpos_local_states():
+    """Where the camera tracks the agent, the root's horizontal position is dropped from the
+    similarity states (`--sim-state qpos-local`); a camera fixed in the world keeps everything.
+    Indices from dm_control's joint order: walker rootz, rootx, rooty; cheetah / hopper rootx,
+    rootz, rooty; quadruped's free joint x, y, z, quaternion; cartpole's slider is seen by a
+    fixed camera, as are ball_in_cup's cup_x / ball_x."""
+    from mjx_infopower.envs import tasks
+    from mjx_infopower.train import config, evaluate
+    expected = {"walker-walk": (1,), "cheetah-run": (0,), "hopper-hop": (0,),
+                "quadruped-walk": (0, 1), "cartpole-swingup": (), "ball_in_cup-catch": ()}
+    for name, want in expected.items():
+        phys = tasks.build(tasks.get_spec(name))
+        assert similarity.untracked_root_qpos(phys.mj_model, phys.spec.camera) == want, name
+    walker = tasks.build(tasks.get_spec("walker-walk"))
+    env = type("Env", (), {"mj_model": walker.mj_model, "camera": walker.spec.camera})()
+    qpos = jax.random.normal(jax.random.key(0), (6, walker.mj_model.nq))
+    qvel = jax.random.normal(jax.random.key(1), (6, walker.mj_model.nv))
+    local = evaluate.sim_states(config.load("debug", sim_state="qpos-local"), env, qpos, qvel)
+    np.testing.assert_array_equal(local, np.delete(np.asarray(qpos), 1, axis=1))
+    np.testing.assert_array_equal(
+        evaluate.sim_states(config.load("debug"), env, qpos, qvel), qpos)
+    both = evaluate.sim_states(config.load("debug", sim_state="qpos+qvel"), env, qpos, qvel)
+    np.testing.assert_array_equal(both, np.concatenate([qpos, qvel], axis=1))
+    with pytest.raises(ValueError, match="qpos-local"):
+        config.load("debug", sim_state="qpos-global").check()
+
+
 def test_chance_similarity_is_the_shuffled_mean():
     rng = np.random.default_rng(6)
     s = rng.normal(size=(10, 3)).astype(np.float32)

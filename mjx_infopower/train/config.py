@@ -65,7 +65,7 @@ class TrainConfig:
   eval_episodes: int = _f(1, "evaluation episodes per seed (run in parallel), mean return reported")
   sim_points: int = _f(64, "n: latents / simulator states subsampled from an eval episode for `sim`")
   sim_c: float = _f(0.0, "ridge width c of the similarity edge kernel, in shortest-edge units (0 = the larger rescaled graph diameter; see evaluate.py)")
-  sim_state: str = _f("qpos", "ground-truth vertices of the similarity metric: qpos | qpos+qvel")
+  sim_state: str = _f("qpos", "ground-truth vertices of the similarity metric: qpos | qpos+qvel | qpos-local (qpos less the root's horizontal position where the camera tracks the agent)")
   video: bool = _f(True, "write an mp4 of the agent's view of an eval episode (seed 0)")
 
   # Host side.
@@ -89,8 +89,9 @@ class TrainConfig:
         raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)}")
     if self.prefill_episodes == 0:
       raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
-    if self.sim_state not in ("qpos", "qpos+qvel"):
-      raise ValueError(f"config.sim_state must be 'qpos' or 'qpos+qvel', got {self.sim_state!r}")
+    if self.sim_state not in ("qpos", "qpos+qvel", "qpos-local"):
+      raise ValueError(f"config.sim_state must be 'qpos', 'qpos+qvel' or 'qpos-local', got "
+                       f"{self.sim_state!r}")
     try:   # the agent's config is built here so that a bad variant or --agent item fails first
       agents_config.load(self.variant, dict(self.agent))
     except KeyError as e:

@@ -14,7 +14,10 @@ Choice of c and of the state features: `sim_c = 0` (default) passes `c=None` to
 two graphs, the smallest c that never clips, which makes the metric parameter-free and linear in
 the distance error (similarity.py explains why; the paper only says "c is a large number");
 `--sim-c` fixes a width in units of the shortest edge instead. The ground-truth vertices are
-`qpos` ("the positions of the joints", paper appendix); `--sim-state qpos+qvel` adds velocities.
+`qpos` ("the positions of the joints", paper appendix); `--sim-state qpos+qvel` adds velocities;
+`--sim-state qpos-local` drops the root's horizontal position where the camera tracks the agent
+(walker, cheetah, hopper, quadruped: `similarity.untracked_root_qpos`), which the pixels do not
+show and which, growing over a walk or run episode, otherwise dominates the state graph.
 Cost: one episode of env steps per eval episode plus one `agent.latents` pass over L+1 frames and
 an O(n^2) distance computation (n = sim_points) inside the similarity metric.
 """
@@ -35,6 +38,14 @@ def sim_indices(n_frames: int, n_points: int) -> np.ndarray:
   return np.unique(np.linspace(0, n_frames - 1, n).round().astype(np.int32))
 
 
+def sim_states(cfg, env, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+  """The similarity graph's ground-truth vertices [n, S] from qpos [n, nq], qvel [n, nv], as
+  `cfg.sim_state` says (qpos | qpos+qvel | qpos-local)."""
+  exclude = (similarity.untracked_root_qpos(env.mj_model, env.camera)
+             if cfg.sim_state == "qpos-local" else ())
+  return similarity.state_features(qpos, qvel if cfg.sim_state == "qpos+qvel" else None, exclude)
+
+
 def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int,
              per_episode: bool = False) -> dict:
   """Returns dict of scalars `eval/return`, `sim`, and `frames` uint8 [L+1, H, W, 3]; with
@@ -49,8 +60,7 @@ def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int,
   latents = agent.latents(params, batch)[0]                        # [L+1, D]
   assert latents.shape[0] == episode_len + 1, (latents.shape, episode_len + 1)
   idx = sim_indices(episode_len + 1, cfg.sim_points)
-  qvel = ep["qvel"][idx] if cfg.sim_state == "qpos+qvel" else None
-  states = similarity.state_features(ep["qpos"][idx], qvel)                          # [n, S]
+  states = sim_states(cfg, eval_env, ep["qpos"][idx], ep["qvel"][idx])                # [n, S]
   lat = latents[idx].astype(jnp.float32)                                             # [n, D]
   c = float(cfg.sim_c) if cfg.sim_c > 0 else None
   returns = traj["reward"].sum(axis=1)

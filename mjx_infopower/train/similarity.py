@@ -54,6 +54,17 @@ methods evaluated the same way, not with the paper's numbers (which give no c). 
 200 points of a smooth 9-D trajectory, an unrelated random 230-D latent set scores about 0.53 and
 the same latents in shuffled order (same distance distribution, no correspondence) about 0.75,
 while a noiseless tanh-of-linear embedding scores about 0.87: report chance levels with results.
+
+Caveat: the paper's scale is one edge. Dividing by the shortest edge lets a single near-duplicate
+pair of points set the whole graph's scale, so one pair moving closer changes every rescaled
+weight. On 64 points of a smooth 9-D trajectory (c=None): the set against itself scores 1.0; the
+same set with one pair moved to 1e-3 of its distance 0.40; a constant latent set 0.36; random
+230-D latents 0.37; a tanh-of-linear embedding 0.83 with its shuffled chance level 0.80. An agent
+at rest for part of an eval episode (balance, stand) makes such pairs, so `sim` there is noisy;
+compare methods on the same episodes and with the chance level. A growing coordinate the pixels
+do not show (walker's root x under its tracking camera) likewise dominates the state graph:
+latents equal to the state without it score 0.42 (`untracked_root_qpos`, evaluate.py's
+`sim_state="qpos-local"`).
 """
 from __future__ import annotations
 
@@ -183,7 +194,8 @@ def state_features(qpos: jax.Array, qvel: jax.Array | None = None,
     The paper compares with "the positions of the joints", so qpos alone is the default; pass qvel
     to use the full state (qvel has other units and usually larger values, so it then dominates).
     `exclude_qpos` (static ints) drops coordinates the camera cannot see, e.g. the unbounded
-    root x of walker / cheetah / hopper (index 0), which a tracking camera never shows.
+    root x that a tracking camera never shows (`untracked_root_qpos` finds them: walker 1,
+    cheetah and hopper 0, quadruped 0 and 1).
     """
     qpos = jnp.asarray(qpos, jnp.float32)
     if exclude_qpos:
@@ -200,3 +212,29 @@ def state_features(qpos: jax.Array, qvel: jax.Array | None = None,
     if qvel.shape[:-1] != qpos.shape[:-1]:
         raise ValueError(f"qpos {qpos.shape} and qvel {qvel.shape} disagree on leading (batch) axes")
     return jnp.concatenate([qpos, qvel], axis=-1)
+
+
+def untracked_root_qpos(mj_model, camera: int) -> tuple[int, ...]:
+    """qpos indices of the root's horizontal world position when `camera` moves with the agent.
+
+    A camera that tracks the body (mode track / trackcom, or fixed to a moving body) keeps the
+    agent in frame however far it walks, so the pixels do not show where it is along the floor
+    (at most through the floor's checker pattern); that coordinate grows without bound in walk and
+    run tasks and then dominates the state graph's distances. Returned: the slide joints of bodies
+    attached to the world with a horizontal axis, and x, y of a free joint (walker: (1,), cheetah
+    and hopper: (0,), quadruped: (0, 1)); () for a camera fixed in the world (cartpole,
+    ball_in_cup, finger, reacher), which does show those positions. Host side, static.
+    """
+    fixed_in_world = int(mj_model.cam_mode[camera]) == 0 and int(mj_model.cam_bodyid[camera]) == 0
+    if fixed_in_world:
+        return ()
+    out = []
+    for j in range(mj_model.njnt):
+        if int(mj_model.body_parentid[mj_model.jnt_bodyid[j]]) != 0:
+            continue
+        adr, kind = int(mj_model.jnt_qposadr[j]), int(mj_model.jnt_type[j])
+        if kind == 0:                                                 # mjJNT_FREE: x, y, z, quat
+            out += [adr, adr + 1]
+        elif kind == 2 and abs(float(mj_model.jnt_axis[j][2])) < 1e-6:  # mjJNT_SLIDE, horizontal
+            out.append(adr)
+    return tuple(sorted(out))
