@@ -13,6 +13,7 @@ import pytest
 
 from mjx_infopower.train import checkpoint
 from mjx_infopower.train import config
+from mjx_infopower.train import logs
 from mjx_infopower.train import loop
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -126,6 +127,15 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   r = _run(bad, resume=True, env_steps=120)
   assert r.returncode != 0 and "--replay-capacity" in r.stderr, r.stderr[-3000:]
 
+  # TensorBoard's events reached the disk up to the checkpoint (flushed before each save)
+  ckpt_steps = checkpoint.latest(cut)[1]["env_steps"]
+  tb = logs.read_tensorboard_scalars(cut)
+  steps = [step for step, _ in tb.get("iteration/seed0", [])]
+  assert steps and max(steps) >= ckpt_steps, (steps, ckpt_steps, sorted(tb))
+  # a save killed half-way (orbax's temporary directory left behind) is redone, not skipped
+  last = os.path.basename(checkpoint.complete(full)[-1])
+  os.makedirs(os.path.join(cut, "checkpoints", last, "state.orbax-checkpoint-tmp-1"))
+
   r = _run(cut, resume=True)
   assert r.returncode == 0, r.stderr[-3000:]
   assert "resumed" in r.stdout
@@ -133,6 +143,18 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   assert len(a) == len(b) and len(a) > 0
   assert a == b
   assert os.path.exists(os.path.join(cut, "curves.png")) and os.path.exists(os.path.join(cut, "summary.json"))
+  assert os.path.basename(checkpoint.complete(cut)[-1]) == last
+
+  # killed before its first checkpoint: --resume starts it over, and ends as the uninterrupted run
+  early = str(tmp_path / "early")
+  r = _run(early, kill=1)
+  assert r.returncode == -signal.SIGKILL and not checkpoint.complete(early), r.stderr[-3000:]
+  r = _run(early, resume=True, batch_size=3)
+  assert r.returncode != 0 and "batch_size" in r.stderr, r.stderr[-3000:]
+  r = _run(early, resume=True)
+  assert r.returncode == 0, r.stderr[-3000:]
+  assert "starting the run over" in r.stdout
+  assert _metrics(early) == a
 
 
 @pytest.mark.slow

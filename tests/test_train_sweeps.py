@@ -52,8 +52,29 @@ def test_resume_skips_only_finished_runs(tmp_path):
   assert sweeps.run_action(str(run), resume=True) == "resume"       # killed before a summary
   (run / "summary.json").write_text(json.dumps({"finished": False}))  # stopped by Ctrl-C
   assert sweeps.run_action(str(run), resume=True) == "resume"
+  (run / "summary.json").write_text('{"finish')                     # cut short: the run rewrites it
+  assert sweeps.run_action(str(run), resume=True) == "resume"
   (run / "summary.json").write_text(json.dumps({"finished": True}))
   assert sweeps.run_action(str(run), resume=True) == "skip"
+
+
+def test_a_stopped_run_stops_the_sweep(tmp_path, monkeypatch, capsys):
+  """Ctrl-C / SIGTERM during one run: loop.run checkpoints and returns unfinished; the sweep must
+  not go on to the next run (a second signal there would leave a run with no checkpoint)."""
+  from mjx_infopower.train import loop
+  calls = []
+
+  def stopped_run(cfg, logdir, resume=False):
+    calls.append(logdir)
+    return {"finished": False}
+
+  monkeypatch.setattr(loop, "run", stopped_run)
+  p = argparse.ArgumentParser()
+  sweeps.add_arguments(p)
+  args = p.parse_args(["clean", "--scale", "0.001", "--preset", "debug", "--logdir", str(tmp_path / "s")])
+  assert sweeps.main(args) == 130
+  assert len(calls) == 1 and len(sweeps.plan("clean", 4, 0.001, "debug", {})) > 1
+  assert "--resume" in capsys.readouterr().out
 
 
 def test_existing_run_dir_without_resume_is_a_clear_error(tmp_path, capsys):

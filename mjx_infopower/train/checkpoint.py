@@ -39,8 +39,12 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
          capacity: int) -> str:
   """Writes state + meta for `iteration`; blocks until complete; prunes old ones. Returns the path."""
   path = os.path.join(_dir(logdir), f"iter_{iteration:08d}")
-  if os.path.exists(path):  # a re-save of the same iteration (e.g. on exit right after a periodic save)
-    return path
+  if os.path.exists(os.path.join(path, "meta.json")):  # complete: a re-save of the same iteration
+    return path                                          # (on exit right after a periodic save)
+  if os.path.exists(path):  # left by a process killed mid-save (orbax's temporary directory)
+    if jax.process_index() == 0:
+      shutil.rmtree(path)
+    _sync("mjx_infopower_checkpoint_clear")
   ckptr = ocp.StandardCheckpointer()
   ckptr.save(os.path.join(path, "state"), state)
   ckptr.wait_until_finished()
@@ -53,8 +57,16 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
       json.dump(meta, f, indent=1, sort_keys=True)
     os.replace(tmp, os.path.join(path, "meta.json"))
     for old in complete(logdir)[:-KEEP]:
+      os.remove(os.path.join(old, "meta.json"))   # first: a half-deleted one is not "complete"
       shutil.rmtree(old, ignore_errors=True)
   return path
+
+
+def _sync(name: str) -> None:
+  """All processes wait here (multi-host); nothing with one process."""
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils
+    multihost_utils.sync_global_devices(name)
 
 
 def flags_warning(meta: dict, xla_flags: str) -> str | None:

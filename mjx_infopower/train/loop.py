@@ -64,6 +64,27 @@ class _StopFlag:
       signal.signal(sig, old)
 
 
+def _write_config(logdir: str, cfg) -> None:
+  """`<logdir>/config.json`, the resolved config, replaced atomically."""
+  tmp = os.path.join(logdir, "config.json.tmp")
+  with open(tmp, "w") as f:
+    f.write(cfg.to_json())
+  os.replace(tmp, os.path.join(logdir, "config.json"))
+
+
+def _check_saved_config(logdir: str, cfg, capacity: int) -> None:
+  """CheckpointError when `<logdir>/config.json` (a run that never checkpointed) is another config."""
+  path = os.path.join(logdir, "config.json")
+  if not os.path.exists(path):
+    return
+  try:
+    with open(path) as f:
+      saved = json.load(f)
+  except (OSError, ValueError) as e:
+    raise checkpoint.CheckpointError(f"{path} is unreadable: {e!r}") from e
+  checkpoint.check_config({"config": saved, "capacity": capacity}, cfg, path, capacity)
+
+
 def _prepare_logdir(logdir: str, resume: bool) -> None:
   if resume:
     if not os.path.isdir(logdir):
@@ -133,6 +154,16 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   iter_v, eval_v = _compile_ahead(iter_v, abstract), _compile_ahead(eval_v, abstract)
 
   purge = None
+  if resume and not checkpoint.complete(logdir):
+    # Stopped before its first checkpoint (e.g. killed during prefill / compile): the initial
+    # state is a function of the config alone, so the run starts over from iteration 0 and
+    # rewrites the records it had (the same values an uninterrupted run writes).
+    _check_saved_config(logdir, cfg, cfg.capacity(L))
+    if main:
+      kept = logs.truncate_metrics(os.path.join(logdir, logs.METRICS_FILE), -1)
+      print(f"[train] {logdir} has no complete checkpoint yet: starting the run over from "
+            f"iteration 0 ({kept} metrics records kept)", flush=True)
+    resume, purge = False, 0
   if resume:
     path, meta = checkpoint.latest(logdir)
     checkpoint.check_config(meta, cfg, path, cfg.capacity(L))
@@ -146,11 +177,11 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
       kept = logs.truncate_metrics(os.path.join(logdir, logs.METRICS_FILE), int(meta["env_steps"]))
       print(f"[train] resumed {path} (iteration {start}, {meta['env_steps']} env steps; "
             f"{kept} metrics records kept)", flush=True)
+      _write_config(logdir, cfg)      # a resumable field (--env-steps) may have changed
   else:
     os.makedirs(logdir, exist_ok=True)
     if main:
-      with open(os.path.join(logdir, "config.json"), "w") as f:
-        f.write(cfg.to_json())
+      _write_config(logdir, cfg)
     t0 = time.time()
     state = init_v(keys, hp)
     jax.block_until_ready(state)
@@ -198,15 +229,18 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
                      {"train/return": last["train/return"], "eval/return": last["eval/return"],
                       "sim": last["sim"]}, force=True)
         if it % cfg.checkpoint_every == 0:
+          logger and logger.flush()     # TensorBoard's events up to the checkpoint reach the disk
           checkpoint.save(logdir, state, it, int(host["env_steps"][0]), cfg, cfg.capacity(L))
     # normal end or a stop signal: the state matches the last logged iteration
+    logger and logger.flush()
     checkpoint.save(logdir, state, it, int(sharding.to_host(state.env_steps)[0]), cfg, cfg.capacity(L))
   finally:
     if bar is not None:
       bar.close()
     if logger is not None:
       logger.close()
-  summary = _summarise(cfg, logdir, it, n_iter, last, durations) if main else {}
+  summary = (_summarise(cfg, logdir, it, n_iter, last, durations) if main
+             else {"iterations_done": it, "iterations_total": n_iter, "finished": it >= n_iter})
   return summary
 
 
@@ -236,8 +270,8 @@ def _evaluate(cfg, eval_v, state, logdir: str, main: bool) -> dict:
   """Runs eval on all seeds; writes seed 0's mp4 and refreshes the curve PNG; returns scalars."""
   ev = sharding.to_host(eval_v(state))
   frames = ev.pop("frames")
+  steps = int(sharding.to_host(state.env_steps)[0])      # every process: an allgather across hosts
   if main and cfg.video:
-    steps = int(sharding.to_host(state.env_steps)[0])
     os.makedirs(os.path.join(logdir, "videos"), exist_ok=True)
     logs.write_video(os.path.join(logdir, "videos", f"eval_{steps:08d}.mp4"), frames[0], fps=25)
   return ev
@@ -258,8 +292,10 @@ def _summarise(cfg, logdir, it, n_iter, last, durations) -> dict:
       "train/return_last": last["train/return"],
       "seconds_per_iteration": float(np.mean(durations)) if durations else None,
   }
-  with open(os.path.join(logdir, "summary.json"), "w") as f:
+  tmp = os.path.join(logdir, "summary.json.tmp")
+  with open(tmp, "w") as f:
     json.dump(summary, f, indent=1)
+  os.replace(tmp, os.path.join(logdir, "summary.json"))
   plots.learning_curves([logdir], os.path.join(logdir, "curves.png"), y=["eval/return", "sim"],
                         title=f"{cfg.task} / {cfg.distractor}")
   print(plots.summary(records), flush=True)

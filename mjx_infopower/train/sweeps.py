@@ -102,9 +102,12 @@ def run_action(logdir: str, resume: bool) -> str:
     return "new"
   summary = os.path.join(logdir, "summary.json")
   if os.path.exists(summary):
-    with open(summary) as f:
-      if json.load(f).get("finished"):
-        return "skip"
+    try:
+      with open(summary) as f:
+        if json.load(f).get("finished"):
+          return "skip"
+    except (OSError, ValueError):    # unreadable: the run rewrites its summary when it ends
+      pass
   return "resume"        # stopped early (Ctrl-C writes a summary with finished false) or killed
 
 
@@ -115,7 +118,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--scale", type=float, default=1.0, help="multiply every run's env steps (and table columns)")
   parser.add_argument("--preset", choices=sorted(config_lib.PRESETS), default=None, help="base config for every run")
   parser.add_argument("--dry-run", action="store_true", help="list the runs and exit")
-  parser.add_argument("--resume", action="store_true", help="resume runs whose dirs exist; skip finished ones")
+  parser.add_argument("--resume", action="store_true", help="resume runs whose dirs exist; skip finished ones "
+                      "(a stopped sweep exits 130 after checkpointing its current run)")
   cli.add_fast_compile_argument(parser)
 
 
@@ -139,7 +143,11 @@ def main(args: argparse.Namespace) -> int:
       logdir = os.path.join(root, run_name)
       action = run_action(logdir, args.resume)
       if action != "skip":
-        loop.run(cfg, logdir, resume=action == "resume")
+        summary = loop.run(cfg, logdir, resume=action == "resume")
+        if not summary.get("finished"):   # Ctrl-C / SIGTERM: checkpointed; the later runs wait
+          print(f"[sweep] stopped during {logdir} (checkpointed); `mjx-infopower sweep "
+                f"{args.sweep} --resume` with the same arguments continues the sweep", flush=True)
+          return 130
   except cli.USER_ERRORS as e:
     print(f"mjx-infopower sweep: error: {e}", file=sys.stderr)
     return 2
