@@ -56,6 +56,12 @@ def test_resume_skips_only_finished_runs(tmp_path):
   assert sweeps.run_action(str(run), resume=True) == "resume"
   (run / "summary.json").write_text(json.dumps({"finished": True}))
   assert sweeps.run_action(str(run), resume=True) == "skip"
+  # with the planned config: skipped only if the finished run was made with it
+  cfg = sweeps.plan("clean", 4, 0.001, "debug", {})[0][2]
+  (run / "config.json").write_text(cfg.to_json())
+  assert sweeps.run_action(str(run), resume=True, cfg=cfg) == "skip"
+  other = sweeps.plan("clean", 2, 0.001, "debug", {})[0][2]     # --seeds changed
+  assert sweeps.run_action(str(run), resume=True, cfg=other) == "resume"   # loop.run names it
 
 
 def test_a_stopped_run_stops_the_sweep(tmp_path, monkeypatch, capsys):

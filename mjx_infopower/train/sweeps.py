@@ -95,20 +95,25 @@ def plan(name: str, seeds: int, scale: float, preset: str | None, overrides: dic
   return runs
 
 
-def run_action(logdir: str, resume: bool) -> str:
+def run_action(logdir: str, resume: bool, cfg: config_lib.TrainConfig | None = None) -> str:
   """What the sweep does with one run: "new" (no --resume: loop.run refuses an existing dir),
-  "skip" (--resume and its summary.json says finished), else "resume" if its dir exists."""
+  "skip" (--resume, its summary.json says finished and its config.json is `cfg`), else "resume"
+  if its dir exists (loop.run then continues it, or refuses a changed config naming the fields:
+  a finished run swept again with other arguments is not silently left as it was)."""
   if not resume or not os.path.isdir(logdir):
     return "new"
-  summary = os.path.join(logdir, "summary.json")
-  if os.path.exists(summary):
+  try:
+    with open(os.path.join(logdir, "summary.json")) as f:
+      finished = bool(json.load(f).get("finished"))
+  except (OSError, ValueError):      # none yet (killed), or unreadable: the run rewrites it
+    finished = False
+  if finished and cfg is not None:
     try:
-      with open(summary) as f:
-        if json.load(f).get("finished"):
-          return "skip"
-    except (OSError, ValueError):    # unreadable: the run rewrites its summary when it ends
-      pass
-  return "resume"        # stopped early (Ctrl-C writes a summary with finished false) or killed
+      with open(os.path.join(logdir, "config.json")) as f:
+        finished = json.load(f) == json.loads(cfg.to_json())
+    except (OSError, ValueError):
+      finished = False
+  return "skip" if finished else "resume"   # stopped early (Ctrl-C: finished false) or killed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -141,7 +146,7 @@ def main(args: argparse.Namespace) -> int:
     cli.apply_fast_compile(args)
     for run_name, _, cfg in runs:
       logdir = os.path.join(root, run_name)
-      action = run_action(logdir, args.resume)
+      action = run_action(logdir, args.resume, cfg)
       if action != "skip":
         summary = loop.run(cfg, logdir, resume=action == "resume")
         if not summary.get("finished"):   # Ctrl-C / SIGTERM: checkpointed; the later runs wait
