@@ -285,6 +285,27 @@ def test_video_files_cache_hit_and_invalidation(video_dir, tmp_path):
     assert not hit3  # a touched file invalidates
 
 
+def test_corrupt_cache_is_rebuilt_and_16_bit_frames_decode(video_dir, tmp_path):
+    """A cache file cut short or with a bad CRC is decoded again, not a crash; a 16-bit PNG
+    sequence reads as 8-bit (not its low byte)."""
+    cache_dir = str(tmp_path / "cache")
+    first, _, _ = video_files.load(video_dir, size=8, frames=3, split="all", cache_dir=cache_dir)
+    (entry,) = [os.path.join(cache_dir, n) for n in os.listdir(cache_dir)]
+    data = bytearray(open(entry, "rb").read())
+    for damaged in (bytes(data[: len(data) // 2]),
+                    bytes(data[:200]) + bytes(b ^ 0xFF for b in data[200:220]) + bytes(data[220:])):
+        with open(entry, "wb") as f:
+            f.write(damaged)
+        again, _, hit = video_files.load(video_dir, size=8, frames=3, split="all", cache_dir=cache_dir)
+        assert not hit
+        np.testing.assert_array_equal(again, first)
+    deep = tmp_path / "deep"
+    (deep / "v").mkdir(parents=True)
+    cv2.imwrite(str(deep / "v" / "0.png"), np.full((8, 8, 3), 30000, np.uint16))
+    vids, _, _ = video_files.load(str(deep), size=8, frames=1, split="all", cache_dir=cache_dir)
+    assert abs(int(vids[0, 0, 4, 4, 0]) - round(30000 / 257)) <= 1, vids[0, 0, 4, 4]
+
+
 def test_video_files_split_deterministic_disjoint(tmp_path):
     d = tmp_path / "many"
     d.mkdir()
@@ -418,6 +439,19 @@ def test_natural_mixes_agent_videos_one_in_three(tmp_path):
     d = jax.vmap(dist.init)(jax.random.split(jax.random.key(0), 600))
     share = float(np.mean(np.asarray(d.video) >= 4))
     assert abs(share - 1 / 3) < 0.07, share
+    # ... and at every switch too: the eval split's 10 videos + 1 agent video keep the third
+    # (excluding the current video across both groups gave the agent video 0.27)
+    few = playback.Distractor(np.zeros((11, 3, 4, 4, 3), np.uint8), switch_every=1,
+                     weights=[2 / 30] * 10 + [1 / 3])
+    keys = jax.random.split(jax.random.key(1), 4000)
+    state = jax.vmap(few.init)(keys)
+    shares = []
+    for step in range(6):
+        state = jax.vmap(few.advance)(state, jax.vmap(lambda k: jax.random.fold_in(k, step))(keys))
+        shares.append(float(np.mean(np.asarray(state.video) == 10)))
+    assert all(abs(x - 1 / 3) < 0.03 for x in shares), shares
+    natural = np.asarray(state.video)[np.asarray(state.video) < 10]
+    assert np.bincount(natural, minlength=10).min() > 0.07 * len(natural)   # uniform within
     only = distractors.make("shifted-agent", image_size=16, frames=3, num_agent_videos=2,
                             test_fraction=0.0, split="all", cache_dir=str(tmp_path),
                             agent_env=_FakeEnv(16))

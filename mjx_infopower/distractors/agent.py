@@ -25,13 +25,17 @@ ACTION_MODES = ("sinusoidal", "random", "mixed")
 
 
 def _source_hash() -> str:
-    """Hash of the envs and render sources: a changed renderer or task invalidates recordings."""
+    """Hash of what the recordings depend on: the envs, render and kernels sources, MuJoCo's
+    version (the models) and the backend (the GPU renders through kernels/), so a changed
+    renderer, task or platform invalidates recordings."""
+    import mujoco
+
     import mjx_infopower
 
     root = os.path.dirname(mjx_infopower.__file__)
-    h = hashlib.sha256()
-    for sub in ("envs", "render"):
-        folder = os.path.join(root, sub)
+    h = hashlib.sha256(f"mujoco {mujoco.__version__} backend {jax.default_backend()}".encode())
+    for folder in (os.path.join(root, "envs"), os.path.join(root, "render"),
+                   os.path.join(os.path.dirname(root), "kernels")):
         if not os.path.isdir(folder):
             continue
         for name in sorted(os.listdir(folder)):

@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import tempfile
+import zipfile
 from typing import Any, Callable
 
 import numpy as np
@@ -47,8 +48,8 @@ def load(path: str) -> dict[str, np.ndarray] | None:
     try:
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError):
-        return None  # a corrupt entry is rebuilt
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return None  # a corrupt or truncated entry (npz = zip: bad CRC, cut short) is rebuilt
 
 
 def save(path: str, **arrays: np.ndarray) -> None:

@@ -90,6 +90,15 @@ class Distractor:
         self.num_videos, self.num_frames, self.image_size = V, videos.shape[1], videos.shape[2]
         self.videos = jnp.asarray(videos)  # uint8 [V, F, S, S, 3], static
         self.weights = jnp.asarray(weights / weights.sum(), jnp.float32)
+        # Videos of equal weight form a group (natural: the videos, the agent videos). A switch
+        # draws the group by its mass, then another member of it: excluding the current video
+        # across groups instead would shrink a small group's share (one agent video among 11:
+        # 0.27 of the time, not 1/3).
+        _, group = np.unique(weights / weights.sum(), return_inverse=True)
+        self._group = jnp.asarray(group.reshape(V), jnp.int32)
+        self._group_logits = jnp.log(jnp.asarray(
+            np.bincount(group.reshape(V), weights / weights.sum()), jnp.float32))
+        self._num_groups = int(group.max()) + 1
         self.level = int(level)
         self.ground_plane_alpha = float(ground_plane_alpha)
         self.switch_every = int(switch_every)
@@ -117,13 +126,21 @@ class Distractor:
 
     # -- playback --------------------------------------------------------------------------
     def _pick(self, rng, exclude=None):
-        """Random (video, start frame < start_frames); a new video differs from `exclude`."""
+        """Random (video, start frame < start_frames) from the weights. At a switch (`exclude`,
+        the current video) the new video is another one of the current video's weight group
+        when the drawn group is that group and it has others, so each video keeps its weight."""
         k_video, k_frame = jax.random.split(rng)
         logits = jnp.log(self.weights)
-        if exclude is not None and self.num_videos > 1:
-            others = jnp.where(jnp.arange(self.num_videos) == exclude, -jnp.inf, logits)
+        index = jnp.arange(self.num_videos)
+        if exclude is not None and self.num_videos > 1 and self._num_groups == 1:
+            others = jnp.where(index == exclude, -jnp.inf, logits)
             # Keep the current video only if it is the one video with positive weight.
             logits = jnp.where(jnp.any(jnp.isfinite(others)), others, logits)
+        elif exclude is not None and self.num_videos > 1:
+            k_video, k_group = jax.random.split(k_video)
+            members = self._group == jax.random.categorical(k_group, self._group_logits)
+            others = members & (index != exclude)
+            logits = jnp.where(jnp.where(jnp.any(others), others, members), 0.0, -jnp.inf)
         video = jax.random.categorical(k_video, logits).astype(jnp.int32)
         frame = jax.random.randint(k_frame, (), 0, self.start_frames, dtype=jnp.int32)
         return video, frame

@@ -91,7 +91,8 @@ def decode_image_folder(path: str, size: int, frames: int, skip_unreadable: bool
         if len(out) >= frames:
             break
         fpath = os.path.join(path, name)
-        img = cv2.imread(fpath, cv2.IMREAD_UNCHANGED)
+        # IMREAD_COLOR: 8-bit BGR whatever is on disk (16-bit, grey, grey + alpha, BGRA)
+        img = cv2.imread(fpath, cv2.IMREAD_COLOR)
         if img is None:
             if not skip_unreadable:
                 raise UnreadableVideoError(f"OpenCV cannot read image frame: {fpath}")
@@ -151,7 +152,7 @@ def load(video_dir: str, size: int = 64, frames: int = 100, grayscale: bool = Fa
         stamps.append(cache.file_stamp(p))
         if os.path.isdir(p):
             stamps.extend(cache.file_stamp(os.path.join(p, n)) for n in sorted(os.listdir(p)))
-    digest = cache.key({"source": "files", "stamps": stamps, "size": size, "frames": frames,
+    digest = cache.key({"source": "files", "decoder": 2, "stamps": stamps, "size": size, "frames": frames,
                         "grayscale": bool(grayscale), "skip_unreadable": bool(skip_unreadable)})
 
     def build():
