@@ -78,7 +78,7 @@ def test_task_resets_steps_renders(task):
   assert s0.obs.shape == (B, SIZE, SIZE, 3) and s0.obs.dtype == np.uint8, (s0.obs.shape, s0.obs.dtype)
   assert ss.obs.shape == (T, B, SIZE, SIZE, 3) and ss.obs.dtype == np.uint8
   assert s0.info["first"].all() and not ss.info["first"].any()
-  np.testing.assert_array_equal(ss.info["steps"], np.broadcast_to(np.arange(1, T + 1)[:, None], (T, B)))
+  np.testing.assert_array_equal(ss.info["agent_steps"], np.broadcast_to(np.arange(1, T + 1)[:, None], (T, B)))
   assert (s0.reward == 0).all() and (s0.done == 0).all() and (ss.done == 0).all()
   assert ss.reward.dtype == np.float32 and np.isfinite(ss.reward).all()
   assert ss.info["qpos"].shape == (T, B, env.mj_model.nq) and ss.info["qvel"].shape == (T, B, env.mj_model.nv)
@@ -150,7 +150,7 @@ def test_nested_vmap_and_action_repeat_matches_two_control_steps():
   t = step1(half, a)
   np.testing.assert_allclose(s1.info["qpos"], t.info["qpos"], atol=1e-6)
   np.testing.assert_allclose(s1.reward, t.reward + half.reward, atol=1e-6)
-  assert (t.info["steps"] == 2).all() and (s1.info["steps"] == 1).all()
+  assert (t.info["agent_steps"] == 2).all() and (s1.info["agent_steps"] == 1).all()
 
 
 def test_action_repeat_renders_once_per_agent_step():
@@ -179,13 +179,13 @@ def test_auto_reset_starts_a_new_episode():
   s0 = reset(_keys(5))
   a = jnp.ones((2, 2, 1))
   # Time limit: the step that reaches episode_length returns done=1 ...
-  s = s0.replace(info=dict(s0.info, steps=jnp.full((2, 2), env.episode_length - 1, jnp.int32)))
+  s = s0.replace(info=dict(s0.info, agent_steps=jnp.full((2, 2), env.episode_length - 1, jnp.int32)))
   last = step(s, a)
   assert (last.done == 1).all() and not last.info["first"].any()
   # ... and the next step starts a new episode: first frame, zero reward, step counter 0.
   new = step(last, a)
   assert new.info["first"].all() and (new.done == 0).all() and (new.reward == 0).all()
-  assert (new.info["steps"] == 0).all()
+  assert (new.info["agent_steps"] == 0).all()
   cont = step(last.replace(done=jnp.zeros((2, 2))), a)
   assert np.abs(new.info["qpos"] - cont.info["qpos"]).max() > 1e-3, "auto-reset kept the old state"
   # The new initial state is in cartpole's initial distribution (|cart| <= .1, |angle| <= .034).
@@ -194,7 +194,30 @@ def test_auto_reset_starts_a_new_episode():
   np.testing.assert_array_equal(new.obs, render(new)["rgb"])
   # After the new first frame, steps continue as usual.
   nxt = step(new, a)
-  assert not nxt.info["first"].any() and (nxt.info["steps"] == 1).all()
+  assert not nxt.info["first"].any() and (nxt.info["agent_steps"] == 1).all()
+
+
+def test_brax_training_wrappers_run_on_the_env():
+  """brax's own `training.wrap` (Vmap + Episode + AutoReset wrappers) runs on the env: brax's
+  AutoResetWrapper reads and replaces `pipeline_state` (our `data`), and its EpisodeWrapper's
+  `info["steps"]` is its own (ours: `agent_steps`); with `time_limit=False` brax ends the
+  episode and marks it truncated, as its agents expect."""
+  from brax.envs.wrappers import training
+  env = envs.make("cartpole-balance", image_size=16, time_limit=False)
+  s = env.reset(jax.random.PRNGKey(0))
+  assert s.pipeline_state is s.data and s.replace(pipeline_state=None).data is None
+  wrapped = training.wrap(env, episode_length=3, action_repeat=1)
+  state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+  step = jax.jit(wrapped.step)
+  first_qpos = np.asarray(state.pipeline_state.qpos)
+  seen = []
+  for _ in range(4):
+    state = step(state, jnp.zeros((2, env.action_size)))
+    seen.append((state.done.tolist(), state.info["truncation"].tolist(), state.info["steps"].tolist()))
+  assert seen == [([0, 0], [0, 0], [1, 1]), ([0, 0], [0, 0], [2, 2]), ([1, 1], [1, 1], [3, 3]),
+                  ([0, 0], [0, 0], [1, 1])], seen
+  assert state.obs.dtype == jnp.uint8 and state.obs.shape == (2, 16, 16, 3)
+  assert (np.asarray(state.reward) > 0).all() and not np.allclose(state.pipeline_state.qpos, first_qpos)
 
 
 @on_rollouts_worker("walker-walk")

@@ -2,7 +2,10 @@
 
 `PixelEnv.reset(rng) -> State` and `PixelEnv.step(state, action) -> State` are pure and work under
 `jit`, `vmap` and nested `vmap` (docs/INTERFACES.md, envs). `State` is Playground's (brax-style:
-data, obs, reward, done, metrics, info), so Playground's and brax's wrappers apply.
+data, obs, reward, done, metrics, info; `pipeline_state` is brax's name for `data`), so
+Playground's and brax's wrappers apply: `envs.make(task, time_limit=False)` leaves the episode's
+end to their EpisodeWrapper (which sets `truncation`); `info["agent_steps"]` counts this env's
+agent steps (brax's wrapper keeps its own `info["steps"]`).
 
 One agent step = `action_repeat` control steps of `n_substeps` physics substeps each (the reward is
 the sum over the control steps, each evaluated on the kinematics *after* that control step, as
@@ -30,6 +33,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import mujoco
+from flax import struct
 from mujoco import mjx
 from mujoco_playground._src import mjx_env
 
@@ -38,7 +42,23 @@ from mjx_infopower.envs import initial_states
 from mjx_infopower.envs import physics
 from mjx_infopower.envs import tasks
 
-State = mjx_env.State
+@struct.dataclass
+class State(mjx_env.State):
+  """Playground's `mjx_env.State` (simulator state in `data`) that also answers to brax's name
+  for it, `pipeline_state`: brax's AutoResetWrapper reads and replaces that one."""
+
+  @property
+  def pipeline_state(self) -> mjx.Data:
+    return self.data
+
+
+def _replace(self, **updates) -> State:
+  if "pipeline_state" in updates:
+    updates["data"] = updates.pop("pipeline_state")
+  return dataclasses.replace(self, **updates)
+
+
+State.replace = _replace     # after the decorator, which installs its own `replace`
 DISTRACTORS = (None, "natural", "procedural", "agent", "shifted-agent")
 
 
@@ -59,6 +79,8 @@ class EnvConfig:
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
+  time_limit: bool = True          # done=1 after the 1000-control-step episode; False for brax's
+                                   # / Playground's EpisodeWrapper, which ends episodes itself
   contacts: str = "pruned"         # quadruped: "pruned" (never-touching self pairs excluded,
                                    # envs/quadruped.py) | "full" (dm_control's exact model);
                                    # the other tasks have one model and ignore it
@@ -195,7 +217,7 @@ class PixelEnv:
     else:
       _, data = self._prepare(k_init)
       spare = self._prepare(k_spare)[0] if self._task.propose is not None else None
-    info = {"rng": k_next, "steps": jnp.zeros((), jnp.int32), "first": jnp.ones((), bool),
+    info = {"rng": k_next, "agent_steps": jnp.zeros((), jnp.int32), "first": jnp.ones((), bool),
             "qpos": data.qpos, "qvel": data.qvel}
     if spare is not None:
       info["spare_init"] = spare
@@ -247,13 +269,14 @@ class PixelEnv:
                                            jnp.arange(self._config.action_repeat))
     metrics = jax.tree.map(lambda x: x[-1], metrics)
 
-    unstable = jnp.isnan(data.qpos).any() | jnp.isnan(data.qvel).any() | jnp.isnan(reward)
-    steps = jnp.where(new_episode, 0, state.info["steps"] + 1)
-    done = jnp.where(new_episode, False, unstable | (steps >= self.episode_length))
+    unstable = ~(jnp.isfinite(data.qpos).all() & jnp.isfinite(data.qvel).all() & jnp.isfinite(reward))
+    steps = jnp.where(new_episode, 0, state.info["agent_steps"] + 1)
+    over = (steps >= self.episode_length) if self._config.time_limit else jnp.zeros((), bool)
+    done = jnp.where(new_episode, False, unstable | over)
     reward = jnp.where(new_episode | unstable, 0.0, reward)
     metrics = jax.tree.map(lambda x: jnp.where(new_episode, jnp.zeros_like(x), x), metrics)
 
-    info = dict(state.info, rng=rng, steps=steps, first=new_episode, qpos=data.qpos, qvel=data.qvel, **spare_info)
+    info = dict(state.info, rng=rng, agent_steps=steps, first=new_episode, qpos=data.qpos, qvel=data.qvel, **spare_info)
     if self._distractor is not None:
       old = state.info["distractor"]
       dstate = jax.tree.map(lambda a, b: jnp.where(new_episode, a, b),
