@@ -131,22 +131,28 @@ def bench_dm_control(task: str, mode: str, args) -> dict:
   video = rng.integers(0, 256, (50, S, S, 3), dtype=np.uint8)  # a background clip in memory
   spec = env.action_spec()
   env.reset()
+
+  def steps(n: int) -> float:
+    t0 = time.perf_counter()
+    for i in range(n):
+      a = rng.uniform(spec.minimum, spec.maximum)
+      for _ in range(args.action_repeat):
+        ts = env.step(a)
+        if ts.last():
+          env.reset()
+      if mode in ("render", "composite"):
+        rgb = physics.render(S, S, camera_id=camera)
+      if mode == "composite":
+        seg = physics.render(S, S, camera_id=camera, segmentation=True)[..., 0]
+        rgb = np.where((seg == -1)[..., None], video[i % len(video)], rgb)
+    return time.perf_counter() - t0
+
   n = args.dm_control_steps
-  t0 = time.perf_counter()
-  for i in range(n):
-    a = rng.uniform(spec.minimum, spec.maximum)
-    for _ in range(args.action_repeat):
-      ts = env.step(a)
-      if ts.last():
-        env.reset()
-    if mode in ("render", "composite"):
-      rgb = physics.render(S, S, camera_id=camera)
-    if mode == "composite":
-      seg = physics.render(S, S, camera_id=camera, segmentation=True)[..., 0]
-      rgb = np.where((seg == -1)[..., None], video[i % len(video)], rgb)
-  dt = time.perf_counter() - t0
+  warmup_s = steps(min(n, 5))  # untimed: the first render creates the OpenGL context
+  dt = min(steps(n) for _ in range(args.repeats))  # best of N, as for the other pipelines
   return {"pipeline": "dm_control+OpenGL+NumPy", "task": task, "mode": mode, "batch": 1,
-          "frames_per_s": n / dt, "seconds_per_call": dt, "compile_s": 0.0, "device": f"cpu ({args.mujoco_gl})"}
+          "frames_per_s": n / dt, "seconds_per_call": dt, "compile_s": warmup_s,
+          "device": f"cpu ({args.mujoco_gl})"}
 
 
 # ---- Playground vision cartpole + MJX Warp renderer -----------------------------------------------
@@ -169,9 +175,11 @@ def bench_warp(batch: int, args) -> dict:
   compiled = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile()
   compile_s = time.perf_counter() - t0
   state = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))
-  t0 = time.perf_counter()
-  jax.block_until_ready(compiled(state, jax.random.PRNGKey(3)))
-  dt = time.perf_counter() - t0
+  dt = float("inf")
+  for r in range(args.repeats):  # best of N, as for the other pipelines
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(compiled(state, jax.random.PRNGKey(3 + r)))
+    dt = min(dt, time.perf_counter() - t0)
   return {"pipeline": "playground-vision+warp", "task": "cartpole-balance", "mode": "render", "batch": batch,
           "frames_per_s": batch * args.warp_steps / dt, "seconds_per_call": dt, "compile_s": compile_s,
           "device": str(jax.devices()[0].platform), "note": f"control dt {env.dt} s (Playground vision config), grey frame stack"}

@@ -6,7 +6,8 @@ then per 1000 env steps 100 updates + one 500-agent-step episode).
   python scripts/bench_train.py --preset debug --seeds 1 2 --repeats 1       # tiny, on CPU
 
 Sizes are flags (TrainConfig fields via --set KEY=VALUE, e.g. --set batch_size=8). Compilation is
-excluded (one warm-up call each); every timing blocks until ready. The paper reports about 4 hours
+excluded (one warm-up call each); every timing blocks until ready. The projection includes the
+evaluations (`eval_every`, `eval_episodes`; `--no-eval` leaves them out). The paper reports about 4 hours
 per seed per 1M env steps on one V100 (appendix, implementation details).
 """
 
@@ -44,7 +45,18 @@ def _time(fn, state, repeats):
   return state, float(np.median(t))
 
 
-def bench(cfg, repeats):
+def _time_eval(fn, state, repeats) -> float:
+  """Median seconds of the eval program (all seeds' `eval_episodes` episodes + the metric)."""
+  jax.block_until_ready(fn(state))        # warm-up (compile)
+  t = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(state))
+    t.append(time.perf_counter() - t0)
+  return float(np.median(t))
+
+
+def bench(cfg, repeats, with_eval: bool = True):
   env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
   agent = program.make_agent(cfg, env)
   # the programs as `mjx-infopower train` builds them: the distractor videos an input, not a constant
@@ -57,11 +69,15 @@ def bench(cfg, repeats):
                       sharding.put(program.per_seed_hparams(cfg), sh))
   state, t_upd = _time(jit("updates", donate=True), state, repeats)
   state, t_col = _time(jit("collect", donate=True), state, repeats)
+  t_eval = _time_eval(jit("eval"), state, repeats) if with_eval else 0.0
   L = env.episode_length
   env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
   iters = cfg.num_iterations(L)
-  # projection for the full run: prefill is collection at random actions (~ the same cost as collect)
-  total_s = iters * (t_upd + t_col) + cfg.prefill_rounds() * t_col
+  period = cfg.eval_period(L)
+  evals = (1 + iters // period + (1 if iters % period else 0)) if with_eval else 0  # as loop.py
+  # projection for the full run: prefill is collection at random actions (~ the same cost as
+  # collect, a slight over-estimate), plus the evaluations (at 0, every eval_every env steps, end)
+  total_s = iters * (t_upd + t_col) + cfg.prefill_rounds() * t_col + evals * t_eval
   return {
       "task": cfg.task, "variant": cfg.variant, "distractor": cfg.distractor, "seeds": cfg.seeds,
       "devices": int(mesh.devices.size), "platform": jax.devices()[0].platform,
@@ -72,6 +88,8 @@ def bench(cfg, repeats):
       "updates_per_s_per_seed": cfg.updates_per_iter / t_upd,
       "updates_per_s_total": cfg.updates_per_iter * cfg.seeds / t_upd,
       "collect_fraction": t_col / (t_col + t_upd),
+      "eval_s_per_call": t_eval, "evals": evals,
+      "eval_fraction": evals * t_eval / total_s,
       "env_steps": cfg.env_steps, "iterations": iters,
       "projected_minutes": total_s / 60,
       "projected_minutes_for_1M_env_steps": total_s / 60 * 1_000_000 / cfg.env_steps,
@@ -89,6 +107,8 @@ def main(argv=None):
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="any TrainConfig field (JSON value), e.g. batch_size=8")
   p.add_argument("--repeats", type=int, default=3)
+  p.add_argument("--no-eval", action="store_true",
+                 help="leave evaluation out of the projection (skips compiling the eval program)")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
@@ -99,19 +119,20 @@ def main(argv=None):
   rows = []
   for n in args.seeds:
     cfg = config_lib.load(args.preset, **{**over, "seeds": n})
-    rows.append(bench(cfg, args.repeats))
+    rows.append(bench(cfg, args.repeats, with_eval=not args.no_eval))
     r = rows[-1]
-    print(f"seeds {n}: collect {r['collect_s_per_iteration']:.3f}s/it, updates {r['updates_s_per_iteration']:.3f}s/it",
-          flush=True)
+    print(f"seeds {n}: collect {r['collect_s_per_iteration']:.3f}s/it, updates {r['updates_s_per_iteration']:.3f}s/it, "
+          f"eval {r['eval_s_per_call']:.3f}s x {r['evals']}", flush=True)
     with open(args.out, "w") as f:   # after every seed count: a run cut by a time limit keeps them
       json.dump({"device": str(jax.devices()[0]), "results": rows}, f, indent=1)
   hdr = ("seeds", "dev", "env st/s/seed", "env st/s total", "upd/s/seed", "upd/s total", "collect %",
-         "min per 1M (proj.)", "paper min/seed/1M")
+         "eval %", "min per 1M (proj.)", "paper min/seed/1M")
   print("| " + " | ".join(hdr) + " |\n|" + "---|" * len(hdr))
   for r in rows:
     print(f"| {r['seeds']} | {r['devices']} {r['platform']} | {r['env_steps_per_s_per_seed']:.1f} | "
           f"{r['env_steps_per_s_total']:.1f} | {r['updates_per_s_per_seed']:.2f} | {r['updates_per_s_total']:.2f} | "
-          f"{100 * r['collect_fraction']:.0f} | {r['projected_minutes_for_1M_env_steps']:.1f} | "
+          f"{100 * r['collect_fraction']:.0f} | {100 * r['eval_fraction']:.0f} | "
+          f"{r['projected_minutes_for_1M_env_steps']:.1f} | "
           f"{r['paper_minutes_per_seed_1M_V100']:.0f} |")
   print(f"wrote {args.out}")
 

@@ -32,34 +32,44 @@ def _scene(size: int):
 def bench_device(dist, batch: int, steps: int, repeats: int) -> float:
     """Composited frames/s of `steps` scanned (advance, composite) steps for `batch` envs."""
     rgb, seg = _scene(dist.image_size)
+    seg_moved = np.roll(seg, dist.image_size // 8, axis=1)
     rgb = jnp.broadcast_to(jnp.asarray(rgb), (batch,) + rgb.shape)
     seg = jnp.broadcast_to(jnp.asarray(seg), (batch,) + seg.shape)
+    seg_moved = jnp.broadcast_to(jnp.asarray(seg_moved), seg.shape)
 
-    def per_env(dstate, rng, rgb, seg):
-        def body(carry, key):
+    def per_env(dstate, rng, rgb, seg, seg_moved):
+        def body(carry, xs):
             d, acc = carry
+            key, i = xs
             d = dist.advance(d, key)
-            out = dist.composite(d, rgb, seg, (0,))
+            # A frame that changes every step (as a render does): with the same rgb / seg every
+            # step, XLA hoists the masks and the (256 - w) * rgb half of the blend out of the loop.
+            odd = (i & 1).astype(bool)
+            frame = rgb ^ odd.astype(jnp.uint8)
+            mask = jnp.where(odd, seg_moved, seg)
+            out = dist.composite(d, frame, mask, (0,))
             return (d, acc + out.astype(jnp.int32).sum()), None  # consume every pixel
 
         init = (dstate, jnp.zeros((), jnp.int32))
-        return jax.lax.scan(body, init, jax.random.split(rng, steps))[0]
+        xs = (jax.random.split(rng, steps), jnp.arange(steps, dtype=jnp.int32))
+        return jax.lax.scan(body, init, xs)[0]
 
     run = jax.jit(jax.vmap(per_env))
     rngs = jax.random.split(jax.random.key(0), batch)
     dstate = jax.vmap(dist.init)(rngs)
-    jax.block_until_ready(run(dstate, rngs, rgb, seg))  # compile
+    jax.block_until_ready(run(dstate, rngs, rgb, seg, seg_moved))  # compile
     best = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
-        jax.block_until_ready(run(dstate, rngs, rgb, seg))
+        jax.block_until_ready(run(dstate, rngs, rgb, seg, seg_moved))
         best = min(best, time.perf_counter() - t)
     return batch * steps / best
 
 
 def bench_numpy(dist, frames: int) -> float:
     """Frames/s of the same compositing done in NumPy, one frame at a time on the host."""
-    rgb, seg = _scene(dist.image_size)
+    rgb0, seg0 = _scene(dist.image_size)
+    frames_in = [(rgb0, seg0), (rgb0 ^ 1, np.roll(seg0, dist.image_size // 8, axis=1))]  # as above
     videos = np.asarray(dist.videos)
     alpha = dist.ground_plane_alpha
     rng = np.random.default_rng(0)
@@ -68,6 +78,7 @@ def bench_numpy(dist, frames: int) -> float:
     for i in range(frames):
         if i % dist.switch_every == 0:
             v, f = rng.integers(videos.shape[0]), rng.integers(videos.shape[1])
+        rgb, seg = frames_in[i & 1]
         bg = videos[v, f % videos.shape[1]]
         out = np.where((seg == -1)[..., None], bg, rgb)
         floor = (seg == 0)[..., None]
