@@ -59,6 +59,34 @@ def test_bad_variant_or_agent_override_is_a_config_error():
     _parse(["--logdir", "x", "--agent", "bogus=1"])
 
 
+def test_resume_takes_the_runs_config_json_and_its_compile_level(tmp_path):
+  """`train --logdir X --resume` alone continues the run as configured (config.json), with the
+  flags given on top; the checkpoint's -O0 (--fast-compile) is kept so it continues bit for bit."""
+  run = tmp_path / "run"
+  run.mkdir()
+  saved = config.load("debug", seeds=2, distractor="natural")
+  (run / "config.json").write_text(saved.to_json())
+  assert _parse(["--logdir", str(run), "--resume"]).to_json() == saved.to_json()   # (lists for tuples)
+  assert _parse(["--logdir", str(run), "--resume", "--env-steps", "300"]).to_json() == config.load(
+      "debug", seeds=2, distractor="natural", env_steps=300).to_json()
+  assert _parse(["--logdir", str(run)]) == config.TrainConfig()          # not resuming: the flags
+  assert _parse(["--logdir", str(tmp_path / "none"), "--resume"]) == config.TrainConfig()
+  (run / "config.json").write_text("{trunc")
+  with pytest.raises(ValueError, match="config.json is unreadable"):
+    _parse(["--logdir", str(run), "--resume"])
+  assert cli.checkpointed_fast_compile(str(run)) is None                  # no checkpoint yet
+  meta_dir = run / "checkpoints" / "iter_00000003"
+  meta_dir.mkdir(parents=True)
+  meta = {"iteration": 3, "env_steps": 60, "config": {}, "xla_flags": ""}
+  (meta_dir / "meta.json").write_text(json.dumps(meta))
+  assert cli.checkpointed_fast_compile(str(run)) is False
+  meta["xla_flags"] = "--xla_backend_optimization_level=0"
+  (meta_dir / "meta.json").write_text(json.dumps(meta))
+  assert cli.checkpointed_fast_compile(str(run)) is True
+  with pytest.raises(ValueError, match="only used with distractor 'natural'"):
+    _parse(["--logdir", "x", "--preset", "debug", "--video-dir", "clips"])
+
+
 def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():
   lvl = "--xla_backend_optimization_level"
   assert cli.fast_compile_flags("", "debug", None) == f"{lvl}=0"

@@ -145,6 +145,12 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   assert os.path.exists(os.path.join(cut, "curves.png")) and os.path.exists(os.path.join(cut, "summary.json"))
   assert os.path.basename(checkpoint.complete(cut)[-1]) == last
 
+  # a finished run resumed: nothing to do, exits 0, changes nothing
+  before = open(os.path.join(full, "metrics.jsonl")).read()
+  r = _run(full, resume=True)
+  assert r.returncode == 0 and "resumed" in r.stdout, (r.returncode, r.stderr[-3000:])
+  assert open(os.path.join(full, "metrics.jsonl")).read() == before
+
   # killed before its first checkpoint: --resume starts it over, and ends as the uninterrupted run
   early = str(tmp_path / "early")
   r = _run(early, kill=1)

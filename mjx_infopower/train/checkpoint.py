@@ -137,14 +137,25 @@ def check_config(meta: dict, cfg: config_lib.TrainConfig, path: str, capacity: i
     raise CheckpointError(f"checkpoint {path} is incompatible with this config ({detail})")
 
 
+def _restore_error(path: str, e: Exception) -> CheckpointError:
+  """One line: the checkpoint, orbax's first line (tensorstore appends pages of its spec) and the
+  older complete checkpoint, if there is one."""
+  detail = (str(e).strip().splitlines() or [""])[0]
+  detail = detail.split(" See full TensorStore details")[0][:300]
+  others = [p for p in complete(os.path.dirname(os.path.dirname(path))) if p != path]
+  hint = (f"; the older complete checkpoint {others[-1]} is untouched (move {path} aside to use "
+          "it)" if others else "")
+  return CheckpointError(f"checkpoint {path} is corrupt or incompatible with this program "
+                         f"(restore failed: {type(e).__name__}: {detail}){hint}")
+
+
 def restore(path: str, abstract_state):
   """The state saved at `path`, laid out like `abstract_state` (ShapeDtypeStructs with shardings)."""
   ckptr = ocp.StandardCheckpointer()
   try:
     state = ckptr.restore(os.path.join(path, "state"), abstract_state)
   except Exception as e:  # orbax/tensorstore raise many types for truncated or foreign files
-    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible with this program "
-                          f"(restore failed: {type(e).__name__}: {str(e)[:500]})") from e
+    raise _restore_error(path, e) from e
   finally:
     ckptr.close()
   got = jax.tree.structure(state)
@@ -170,8 +181,7 @@ def restore_fields(path: str, abstract_fields: dict, abstract_state: Callable[[]
   try:
     state = ocp.PyTreeCheckpointer().restore(os.path.join(path, "state"), args=args)
   except Exception as e:  # as in restore: many error types for truncated or foreign files
-    raise CheckpointError(f"checkpoint {path} is corrupt or incompatible with this program "
-                          f"(restore failed: {type(e).__name__}: {str(e)[:500]})") from e
+    raise _restore_error(path, e) from e
   if jax.tree.structure(state) != jax.tree.structure(item):
     raise CheckpointError(f"checkpoint {path} holds a different state structure than this program")
   return state

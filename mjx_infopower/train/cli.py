@@ -124,7 +124,36 @@ def overrides_from_args(args: argparse.Namespace) -> dict:
 
 
 def config_from_args(args: argparse.Namespace) -> config_lib.TrainConfig:
+  """The preset with the flags given on top; with `--resume` and no `--preset`, the run's own
+  `config.json` with the flags given on top (so `train --logdir X --resume` needs nothing else)."""
+  saved = _saved_config(args) if getattr(args, "resume", False) and args.preset is None else None
+  if saved is not None:
+    return config_lib.load(None, **{**saved, **overrides_from_args(args)})
   return config_lib.load(args.preset, **overrides_from_args(args))
+
+
+def _saved_config(args: argparse.Namespace) -> dict | None:
+  path = os.path.join(args.logdir, "config.json")
+  if not os.path.exists(path):
+    return None
+  try:
+    with open(path) as f:
+      return dict(json.load(f))
+  except (OSError, ValueError, TypeError) as e:
+    raise ValueError(f"--resume: {path} is unreadable ({e}); pass the run's flags (or --preset) "
+                     "to resume without it") from e
+
+
+def checkpointed_fast_compile(logdir: str) -> bool | None:
+  """Whether the newest checkpoint under `logdir` was written at LLVM -O0 (None: no checkpoint,
+  or it did not record its XLA_FLAGS), so that `--resume` continues bit for bit by default."""
+  try:
+    _, meta = checkpoint.latest(logdir)
+  except checkpoint.CheckpointError:
+    return None
+  if meta.get("xla_flags") is None:
+    return None
+  return f"{_OPT_FLAG}=0" in str(meta["xla_flags"]).split()
 
 
 def apply_fast_compile(args: argparse.Namespace) -> None:
@@ -155,6 +184,8 @@ def main(args: argparse.Namespace) -> int:
     if args.print_config:
       print(cfg.to_json())
       return 0
+    if args.resume and args.fast_compile is None and _OPT_FLAG not in os.environ.get("XLA_FLAGS", ""):
+      args.fast_compile = checkpointed_fast_compile(args.logdir)   # as the checkpoint was written
     apply_fast_compile(args)
     loop.run(cfg, args.logdir, resume=args.resume)
   except USER_ERRORS as e:

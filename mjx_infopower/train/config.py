@@ -89,6 +89,9 @@ class TrainConfig:
         raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)}")
     if self.prefill_episodes == 0:
       raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
+    if self.video_dir and self.distractor != "natural":
+      raise ValueError(f"config.video_dir ({self.video_dir!r}) is only used with distractor "
+                       f"'natural', not {self.distractor!r}")
     if self.sim_state not in ("qpos", "qpos+qvel", "qpos-local"):
       raise ValueError(f"config.sim_state must be 'qpos', 'qpos+qvel' or 'qpos-local', got "
                        f"{self.sim_state!r}")

@@ -16,6 +16,7 @@ uninterrupted run and a killed-and-resumed one.
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import signal
@@ -149,10 +150,6 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   memory.check(cfg, est, limit, source, n_dev)
   abstract = jax.tree.map(
       lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh, weak_type=s.weak_type), shapes)
-  # The iteration and eval programs compile on worker threads while init (or the restore) runs:
-  # XLA compiles one program on about one core, so on 2 cores the start-up overlaps.
-  iter_v, eval_v = _compile_ahead(iter_v, abstract), _compile_ahead(eval_v, abstract)
-
   purge = None
   if resume and not checkpoint.complete(logdir):
     # Stopped before its first checkpoint (e.g. killed during prefill / compile): the initial
@@ -170,7 +167,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
     warning = checkpoint.flags_warning(meta, os.environ.get("XLA_FLAGS", ""))
     if warning and main:
       print(warning, flush=True)
-    state = checkpoint.restore(path, abstract)
+    state = checkpoint.restore(path, abstract)    # before any compile: a bad one fails at once
     start = int(meta["iteration"])
     purge = int(meta["env_steps"]) + 1
     if main:
@@ -179,13 +176,21 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
             f"{kept} metrics records kept)", flush=True)
       _write_config(logdir, cfg)      # a resumable field (--env-steps) may have changed
   else:
+    start = 0
+  # The programs this run will call compile on worker threads while init runs: XLA compiles one
+  # program on about one core, so on 2 cores the start-up overlaps. (A finished run resumed
+  # compiles nothing.)
+  if start < n_iter:
+    iter_v = _compile_ahead(iter_v, abstract)
+  if start < n_iter or not resume:
+    eval_v = _compile_ahead(eval_v, abstract)
+  if not resume:
     os.makedirs(logdir, exist_ok=True)
     if main:
       _write_config(logdir, cfg)
     t0 = time.time()
     state = init_v(keys, hp)
     jax.block_until_ready(state)
-    start = 0
     if main:
       print(f"[train] {cfg.task} / {cfg.variant} / distractor {cfg.distractor}: {cfg.seeds} seeds on "
             f"{n_dev} {jax.devices()[0].platform} device(s), {n_iter} iterations; prefill + compile "
@@ -245,8 +250,8 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
 
 
 def _compile_ahead(jitted, abstract) -> Callable:
-  """`jitted`, compiled for `abstract` on a daemon thread (an error or Ctrl-C in the main thread
-  does not wait for it); calling the result waits for the compile, then runs the executable."""
+  """`jitted`, compiled for `abstract` on a daemon thread; calling the result waits for the
+  compile, then runs the executable. The process waits for the thread at exit."""
   out: dict = {}
 
   def work():
@@ -257,6 +262,9 @@ def _compile_ahead(jitted, abstract) -> Callable:
 
   thread = threading.Thread(target=work, name=f"compile-{jitted.__name__}", daemon=True)
   thread.start()
+  # A compile still running when the interpreter shuts down (an error raised meanwhile) aborts the
+  # process from C++ ("FATAL: exception not rethrown"): wait for it at exit instead.
+  atexit.register(thread.join)
 
   def call(*args):
     thread.join()

@@ -32,6 +32,8 @@ def _fmt_value(v) -> str:
         v = float(v)
     except (TypeError, ValueError):
         return str(v)
+    if math.isnan(v):
+        return "-"          # not measured yet (the first line has no interval)
     if not math.isfinite(v):
         return str(v)
     return f"{v:.3g}" if abs(v) < 10 else f"{v:.1f}"
