@@ -74,15 +74,15 @@ def bench_one(variant, dtype, seeds, args, overrides):
                          else jax.random.PRNGKey(2 + i))
   t0 = time.perf_counter()
   ts, loss = run(ts, batch, step_keys(0))
-  jax.block_until_ready(loss)
+  jax.block_until_ready((ts, loss))
   compile_s = time.perf_counter() - t0
   for i in range(args.warmup):
     ts, loss = run(ts, batch, step_keys(1 + i))
-  jax.block_until_ready(loss)
+  jax.block_until_ready((ts, loss))
   t0 = time.perf_counter()
   for i in range(args.iters):
     ts, loss = run(ts, batch, step_keys(100 + i))
-  jax.block_until_ready(loss)
+  jax.block_until_ready((ts, loss))
   secs = time.perf_counter() - t0
   ups = args.iters * args.inner / secs
   return {"variant": variant, "dtype": dtype, "seeds": max(seeds, 1), "vmapped": bool(seeds),
