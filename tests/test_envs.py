@@ -204,11 +204,11 @@ def test_brax_training_wrappers_run_on_the_env():
   episode and marks it truncated, as its agents expect."""
   from brax.envs.wrappers import training
   env = envs.make("cartpole-balance", image_size=16, time_limit=False)
-  s = env.reset(jax.random.PRNGKey(0))
-  assert s.pipeline_state is s.data and s.replace(pipeline_state=None).data is None
   wrapped = training.wrap(env, episode_length=3, action_repeat=1)
-  state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
-  step = jax.jit(wrapped.step)
+  keys = jax.random.split(jax.random.PRNGKey(0), 2)
+  state = compiled(wrapped.reset, keys)(keys)
+  step = compiled(wrapped.step, state, jnp.zeros((2, env.action_size)))
+  assert state.pipeline_state is state.data and state.replace(pipeline_state=None).data is None
   first_qpos = np.asarray(state.pipeline_state.qpos)
   seen = []
   for _ in range(4):
