@@ -148,6 +148,21 @@ def test_learning_curves_table_and_summary(tmp_path):
         "| InfoPower | **602 ± 5** | **1112 ± 5** | 0.55 ± 0.05 | 2 |",
     ], text
     assert "–" in plots.table({"x": str(a)}, ["Rew@2M"])  # no record near 2M
+    # A run stopped short of the column is shown with the step it reached, not as 1M.
+    short = [{"seed": 0, "env_steps": st, "eval/return": 5.0, "eval_every": 10_000}
+             for st in (497_000, 957_000)]
+    assert "5.00 ± 0.00 (at 957k)" in plots.table({"x": short}, ["Rew@1M"])
+    assert "(at" not in plots.table({"x": short}, ["Rew@500k"])   # 3k off: within one eval interval
+    # Bold within groups of rows: each task's best, not the table's.
+    grouped = plots.table([(("t1", "a"), [{"env_steps": 10, "eval/return": 1.0}]),
+                           (("t1", "b"), [{"env_steps": 10, "eval/return": 2.0}]),
+                           (("t2", "a"), [{"env_steps": 10, "eval/return": 0.5}]),
+                           (("t2", "b"), [{"env_steps": 10, "eval/return": 0.1}])],
+                          ["Rew@10"], row_header=["Task", "Name"], bold_within=0, note="a note")
+    assert [l.count("**") for l in grouped.splitlines()[2:6]] == [0, 2, 2, 0]
+    assert grouped.endswith("\na note\n")
+    # Per-seed hyperparameters override the config's value for grouping.
+    assert sorted(plots.group_records([{"level": 3, "hp/level": 1}, {"level": 3}], ("level",))) == ["1", "3"]
     with pytest.raises(ValueError, match="Rew@500k"):
         plots.table({"x": str(a)}, ["Rew500k"])
 

@@ -41,6 +41,8 @@ class TrainConfig:
   level: int = _f(3, "distractor level 1, 2, 3 (window 32, 40, 64 px); per-seed values via --per-seed level=...")
   grayscale: bool = _f(False, "grayscale distractor videos (paper Table 2)")
   video_dir: str = _f("", "directory of distractor videos ('' = the distractors package default)")
+  agent_fraction: float = _f(1 / 3, "share of agent-behind-agent videos among 'natural' distractors "
+                             "(paper appendix: 1 in 3; 0 = the videos alone, Table 2's Kinetics setting)")
   image_size: int = _f(64, "observation height = width in pixels")
   action_repeat: int = _f(2, "physics-control steps per agent step")
   agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
@@ -92,6 +94,8 @@ class TrainConfig:
     if self.video_dir and self.distractor != "natural":
       raise ValueError(f"config.video_dir ({self.video_dir!r}) is only used with distractor "
                        f"'natural', not {self.distractor!r}")
+    if not 0.0 <= self.agent_fraction <= 1.0:
+      raise ValueError(f"config.agent_fraction must be in [0, 1], got {self.agent_fraction}")
     if self.sim_state not in ("qpos", "qpos+qvel", "qpos-local"):
       raise ValueError(f"config.sim_state must be 'qpos', 'qpos+qvel' or 'qpos-local', got "
                        f"{self.sim_state!r}")
@@ -151,6 +155,13 @@ class TrainConfig:
 
   def to_json(self) -> str:
     return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+  @staticmethod
+  def with_defaults(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved config.json dict with the fields added since it was written at their defaults
+    (as JSON normalises them), so an older run compares equal to the config it was made with."""
+    defaults = json.loads(json.dumps(dataclasses.asdict(TrainConfig())))
+    return {**defaults, **saved}
 
   @classmethod
   def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":

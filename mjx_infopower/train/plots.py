@@ -5,8 +5,11 @@ sweep directory whose sub-directories are run directories, a metrics.jsonl path,
 record dicts, or a list mixing these. Records are grouped into variants by `group_by` keys (looked
 up in the record, then in the run's config.json; default `variant`), and seeds are told apart by
 (run directory, `seed`), so several run directories of one variant pool their seeds.
+A record's per-seed hyperparameters (`hp/level`, `hp/c0`, ...) override the config's value of the
+same field, so grouping by `level` tells apart the seeds of a run that vmapped several levels.
 Spread is the standard deviation over seeds (numpy's default ddof=0; `spread="minmax"` for the
-range); table cells are "mean ± std" over seeds as in the paper's Table 1.
+range); table cells are "mean ± std" over seeds, the paper's "± S.D. over 4 seeds" (it does not
+say which ddof).
 """
 from __future__ import annotations
 
@@ -34,13 +37,19 @@ def _load_dir(path: str) -> list[dict]:
             with open(cfg_path, encoding="utf-8") as f:
                 cfg = json.load(f)
         run = os.path.basename(os.path.normpath(path))
-        return [{**{k: v for k, v in cfg.items() if not isinstance(v, (dict, list))}, **r, "_run": run}
-                for r in logs.read_metrics(path)]
+        return [_with_hp({**{k: v for k, v in cfg.items() if not isinstance(v, (dict, list))}, **r,
+                          "_run": run}) for r in logs.read_metrics(path)]
     subdirs = sorted(d for d in os.listdir(path) if os.path.isdir(os.path.join(path, d)))
     found = [os.path.join(path, d) for d in subdirs if os.path.isfile(os.path.join(path, d, logs.METRICS_FILE))]
     if not found:
         raise FileNotFoundError(f"{path} holds no {logs.METRICS_FILE}, nor do its sub-directories")
     return [r for d in found for r in _load_dir(d)]
+
+
+def _with_hp(record: dict) -> dict:
+    """`hp/level: 2` in a record also sets `level` (a per-seed value wins over the config's)."""
+    record.update({k[3:]: v for k, v in list(record.items()) if k.startswith("hp/")})
+    return record
 
 
 def load_records(sources: Any) -> list[dict]:
@@ -50,14 +59,14 @@ def load_records(sources: Any) -> list[dict]:
     out: list[dict] = []
     for src in sources:
         if isinstance(src, dict):
-            out.append({"_run": "", **src})
+            out.append(_with_hp({"_run": "", **src}))
         elif isinstance(src, (str, os.PathLike)):
             src = os.fspath(src)
             if os.path.isdir(src):
                 out.extend(_load_dir(src))
             elif os.path.isfile(src):
                 run = os.path.basename(os.path.dirname(os.path.abspath(src)))
-                out.extend({**r, "_run": run} for r in logs.read_metrics(src))
+                out.extend(_with_hp({**r, "_run": run}) for r in logs.read_metrics(src))
             else:
                 raise FileNotFoundError(f"no run directory or metrics file at {src}")
         else:
@@ -176,14 +185,27 @@ def parse_column(col: str | tuple) -> tuple[str, str, int]:
     return col, ALIASES.get(key, key), parse_steps(steps)
 
 
-def value_at(records: Iterable[dict], key: str, steps: int, tolerance: float = 0.05) -> list[float]:
-    """Per seed, the value of `key` at the record nearest `steps` within tolerance * steps."""
-    vals = []
+def values_at(records: Iterable[dict], key: str, steps: int, tolerance: float = 0.05) -> list[tuple[int, float]]:
+    """Per seed, (env steps, value) of `key` at the record nearest `steps` within tolerance * steps."""
+    out = []
     for s in per_seed_series(records, key).values():
         near = [x for x in s if abs(x - steps) <= tolerance * steps]
         if near:
-            vals.append(s[min(near, key=lambda x: (abs(x - steps), x))])
-    return vals
+            x = min(near, key=lambda x: (abs(x - steps), x))
+            out.append((x, s[x]))
+    return out
+
+
+def value_at(records: Iterable[dict], key: str, steps: int, tolerance: float = 0.05) -> list[float]:
+    """Per seed, the value of `key` at the record nearest `steps` within tolerance * steps."""
+    return [v for _, v in values_at(records, key, steps, tolerance)]
+
+
+def steps_label(steps: int) -> str:
+    """500000 -> "500k", 1000000 -> "1M", 957000 -> "957k", 1500 -> "1.5k", 500 -> "500"."""
+    if steps >= 1_000_000:
+        return f"{steps / 1e6:.4g}M"
+    return f"{steps / 1e3:.4g}k" if steps >= 1000 else str(steps)
 
 
 def _fmt(mean: float, std: float, key: str) -> str:
@@ -193,14 +215,21 @@ def _fmt(mean: float, std: float, key: str) -> str:
 
 def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
           row_header: Sequence[str] | str = "Name", group_by: Sequence[str] = ("variant",),
-          tolerance: float = 0.05, bold_best: bool = True, show_seeds: bool = True) -> str:
+          tolerance: float = 0.05, bold_best: bool = True, show_seeds: bool = True,
+          bold_within: int | None = None, exact: float = 0.01, note: str = "") -> str:
     """A paper-style markdown table of mean ± std over seeds of metrics at given env steps.
 
     rows: {label: source} or [(label, source)] (label may be a tuple, one cell per row_header),
     or any source, grouped by `group_by`. columns: e.g. ["Rew@500k", "Rew@1M", "Sim@500k",
     "Sim@1M"] (Rew = eval/return, Sim = sim) or (header, key, env_steps) tuples. A seed counts at
     a step if it has a record within `tolerance` * steps of it (evals rarely land exactly on
-    500k); "–" where no seed does. Bold marks the best mean per column (higher is better).
+    500k); "–" where no seed does. A cell whose records lie further from the column than
+    `exact` * steps and the runs' eval interval (`eval_every`, from config.json) says where they
+    are, "(at 957k)" (a run stopped short of 1M is not shown as 1M), and a
+    cell from fewer seeds than the row has says "(n=3)". Bold marks the best mean per column
+    (higher is better), over the whole table or, with `bold_within=i`, within each group of rows
+    whose i-th label part is equal (per task, per level: as the paper bolds). `note` is printed
+    under the table.
     """
     cols = [parse_column(c) for c in columns]
     if isinstance(rows, Mapping):
@@ -217,16 +246,28 @@ def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
             raise ValueError(f"row label {label!r} has {len(labels)} parts but row_header has {len(headers)}")
         recs = load_records(source)
         cells, row_stats = [str(v) for v in labels], []
+        period = max((r["eval_every"] for r in recs if _finite(r.get("eval_every"))), default=0)
         for _, key, steps in cols:
-            vals = value_at(recs, key, steps, tolerance)
-            row_stats.append((float(np.mean(vals)), float(np.std(vals)), len(vals)) if vals else None)
+            found = values_at(recs, key, steps, tolerance)
+            vals = [v for _, v in found]
+            far = max(found, key=lambda f: abs(f[0] - steps))[0] if found else steps
+            row_stats.append((float(np.mean(vals)), float(np.std(vals)), len(vals),
+                              far if abs(far - steps) > max(exact * steps, period) else None) if vals else None)
         seeds = len(per_seed_series(recs, "env_steps"))
-        body.append((cells, row_stats, seeds))
-        stats.append(row_stats)
-    best = [max((s[j][0] for s in stats if s[j] is not None), default=None) for j in range(len(cols))]
+        group = labels[bold_within] if bold_within is not None else None
+        body.append((cells, row_stats, seeds, group))
+        stats.append((group, row_stats))
+    best = {}
+    for group, row_stats in stats:
+        for j, st in enumerate(row_stats):
+            if st is not None and ((group, j) not in best or st[0] > best[group, j]):
+                best[group, j] = st[0]
+    group_size = {}
+    for *_, group in body:
+        group_size[group] = group_size.get(group, 0) + 1
     lines = ["| " + " | ".join(headers + [c[0] for c in cols] + (["Seeds"] if show_seeds else [])) + " |",
              "|" + "|".join([":--"] * len(headers) + ["--:"] * (len(cols) + int(show_seeds))) + "|"]
-    for cells, row_stats, seeds in body:
+    for cells, row_stats, seeds, group in body:
         out = list(cells)
         for j, st in enumerate(row_stats):
             if st is None:
@@ -235,8 +276,12 @@ def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
             text = _fmt(st[0], st[1], cols[j][1])
             if st[2] != seeds:
                 text += f" (n={st[2]})"
-            out.append(f"**{text}**" if bold_best and len(body) > 1 and st[0] == best[j] else text)
+            if st[3] is not None:
+                text += f" (at {steps_label(st[3])})"
+            out.append(f"**{text}**" if bold_best and group_size[group] > 1 and st[0] == best[group, j] else text)
         lines.append("| " + " | ".join(out + ([str(seeds)] if show_seeds else [])) + " |")
+    if note:
+        lines += ["", note]
     text = "\n".join(lines) + "\n"
     if out_md is not None:
         os.makedirs(os.path.dirname(os.path.abspath(out_md)), exist_ok=True)

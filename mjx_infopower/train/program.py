@@ -70,7 +70,8 @@ def make_env(cfg: config_lib.TrainConfig, split: str):
   return envs.make(cfg.task, image_size=cfg.image_size, action_repeat=cfg.action_repeat,
                    distractor=None if cfg.distractor == "none" else cfg.distractor,
                    video_dir=cfg.video_dir or None, level=cfg.level, grayscale=cfg.grayscale,
-                   split=split)
+                   split=split, distractor_options=(
+                       (("agent_fraction", cfg.agent_fraction),) if cfg.distractor == "natural" else ()))
 
 
 def make_agent(cfg: config_lib.TrainConfig, env):

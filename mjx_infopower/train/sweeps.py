@@ -9,8 +9,12 @@ curve PNG (`curves.png`) in `<logdir>/`.
 
 Sweeps: main (Fig. 5), levels (Table 1), grayscale (Table 2, grayscale videos), shifted-agent
 (Table 3), clean (Table 5, no distractors), ablations (Table 6). `--scale 0.01` shrinks every
-run's env steps (and the table's columns) by that factor; `--preset debug` swaps the base config
-for a tiny one, so `mjx-infopower sweep levels --preset debug --dry-run` shows what would run.
+run's env steps, its eval interval and the table's columns by that factor; `--preset debug` swaps
+the base config for a tiny one, so `mjx-infopower sweep levels --preset debug --dry-run` shows
+what would run. The train command's config flags (`--video-dir`, `--agent`, `--eval-episodes`, ...)
+apply to every run, except the fields the sweep sets itself (SWEEP_FIELDS). Bold marks the best
+mean within each task (each level in `levels`), as the paper's tables do; `table.md` ends with a
+note of what differs from the paper's table (baselines that are other methods, videos).
 """
 
 from __future__ import annotations
@@ -21,61 +25,105 @@ import json
 import os
 import sys
 
+from mjx_infopower.agents import config as agents_config
 from mjx_infopower.train import cli
 from mjx_infopower.train import config as config_lib
+from mjx_infopower.train import plots
 
-FIG5_TASKS = ("walker-walk", "cheetah-run", "hopper-stand", "finger-spin", "cartpole-balance_sparse",
-              "ball_in_cup-catch")
-BASELINES = ("infopower-nwj", "dreamer", "c-dreamer")
+# Fig. 5's eight tasks, in the order the appendix lists them (its TIA parameters, "Training and
+# Network details").
+FIG5_TASKS = ("walker-walk", "cheetah-run", "finger-spin", "quadruped-walk", "hopper-stand",
+              "ball_in_cup-catch", "cartpole-balance_sparse", "quadruped-run")
+BASELINES = ("dreamer", "c-dreamer", "infopower-nwj")
 
 
 @dataclasses.dataclass(frozen=True)
 class Sweep:
-  rows: tuple                 # tuple of (label, overrides dict)
-  columns: tuple              # (header, metric key, env steps at scale 1)
+  rows: tuple                 # tuple of (label, overrides dict), in the table's order
+  columns: tuple              # (header prefix, metric key, env steps at scale 1)
   row_header: tuple = ("Name",)
   per_seed_level: bool = False   # rows differ only in level: vmap them together
+  steps_fraction: float = 1.0    # env steps = the preset's (1M) x this x --scale
+  bold_within: int | None = None  # bold the best per group of rows equal in this label part
+  note: str = ""                 # printed under the table: what differs from the paper's
 
 
 def _rew_sim(steps=(500_000, 1_000_000), sim=True):
-  cols = [(f"Rew@{s // 1000}k" if s < 1_000_000 else "Rew@1M", "eval/return", s) for s in steps]
+  cols = [("Rew", "eval/return", s) for s in steps]
   if sim:
-    cols += [(f"Sim@{s // 1000}k" if s < 1_000_000 else "Sim@1M", "sim", s) for s in steps]
+    cols += [("Sim", "sim", s) for s in steps]
   return tuple(cols)
 
 
+def _bound(variant: str) -> str:
+  b = agents_config.VARIANTS[variant].obs_bound
+  return {"none": "None", "ba": "BA"}.get(b, b.upper())
+
+
+_STD_NOTE = "Cells: mean ± standard deviation over seeds (numpy's, ddof 0), at the eval nearest each column."
 SWEEPS: dict[str, Sweep] = {
     "main": Sweep(rows=tuple(((t, v), dict(task=t, variant=v, distractor="natural"))
                              for t in FIG5_TASKS for v in BASELINES),
-                  columns=_rew_sim((100_000, 500_000, 1_000_000), sim=False), row_header=("Task", "Name")),
+                  columns=_rew_sim((100_000, 500_000, 1_000_000), sim=False), row_header=("Task", "Name"),
+                  bold_within=0,
+                  note="Fig. 5 draws curves; curves.png has them. The paper's TIA, DBC and DeepMDP "
+                       "baselines are other methods and have no variant here."),
     "levels": Sweep(rows=tuple(((v, f"L{lv}"), dict(task="walker-stand", variant=v, distractor="natural", level=lv))
-                               for v in BASELINES + ("nongenerative-dreamer",) for lv in (1, 2, 3)),
-                    columns=_rew_sim(), row_header=("Name", "Levels"), per_seed_level=True),
-    "grayscale": Sweep(rows=tuple(((t,), dict(task=t, variant="infopower-nwj", distractor="natural", grayscale=True))
+                               for lv in (1, 2, 3) for v in BASELINES),
+                    columns=_rew_sim(), row_header=("Name", "Levels"), per_seed_level=True, bold_within=1,
+                    note="Table 1's DBC and DeepMDP rows are other methods and have no variant here. "
+                         "In the paper Table 6's Dreamer, C-Dreamer and InfoPower-NWJ rows repeat the "
+                         "L3 rows (the same runs); `sweep ablations` runs them again on its own seeds."),
+    "grayscale": Sweep(rows=tuple(((t,), dict(task=t, variant="infopower-nwj", distractor="natural",
+                                              grayscale=True, agent_fraction=0.0))
                                   for t in ("walker-run", "cheetah-run", "hopper-stand", "ball_in_cup-catch",
                                             "walker-walk", "finger-spin", "hopper-hop")),
-                       columns=_rew_sim((500_000, 800_000), sim=False), row_header=("Task",)),
+                       columns=_rew_sim((500_000, 800_000), sim=False), row_header=("Task",),
+                       steps_fraction=0.8,
+                       note="Table 2's videos are Kinetics 'driving car' clips in grey, without agent "
+                            "videos: pass them with --video-dir (without it, the procedural videos in "
+                            "grey). Its TIA and DBC columns are copied from those papers."),
     "shifted-agent": Sweep(rows=tuple(((t, v), dict(task=t, variant=v, distractor="shifted-agent"))
                                       for t in ("walker-walk", "cheetah-run") for v in ("c-dreamer", "infopower-nwj")),
-                           columns=_rew_sim(sim=False), row_header=("Task", "Name")),
+                           columns=_rew_sim(sim=False), row_header=("Task", "Name"), bold_within=0,
+                           note="Table 3's DBC and TIA rows are other methods and have no variant here."),
     "clean": Sweep(rows=tuple(((t, v), dict(task=t, variant=v, distractor="none"))
-                              for t in ("walker-walk", "cheetah-run", "finger-spin", "quadruped-walk",
-                                        "hopper-stand", "ball_in_cup-catch", "cartpole-balance_sparse",
-                                        "quadruped-run") for v in ("dreamer", "infopower-nwj")),
-                   columns=_rew_sim(sim=False), row_header=("Task", "Name")),
-    "ablations": Sweep(rows=tuple(((v,), dict(task="walker-stand", variant=v, distractor="natural"))
+                              for t in FIG5_TASKS for v in ("dreamer", "infopower-nwj")),
+                   columns=_rew_sim(sim=False), row_header=("Task", "Name"), bold_within=0),
+    "ablations": Sweep(rows=tuple(((v, _bound(v)), dict(task="walker-stand", variant=v, distractor="natural"))
                                   for v in ("dreamer", "c-dreamer", "nongenerative-dreamer", "infopower-nce",
                                             "infopower-nwj", "inverse-only", "infopower-nwj-nopolicy")),
-                       columns=_rew_sim(), row_header=("Name",)),
+                       columns=_rew_sim(), row_header=("Name", "Obs bound"),
+                       note="The infopower-nwj-nopolicy row is Fig. 7's '-Policy' ablation on this task, "
+                            "not a row of Table 6."),
 }
+# What a sweep sets in each of its runs (not to be given as flags of `mjx-infopower sweep`).
+SWEEP_FIELDS = ("task", "variant", "distractor", "level", "grayscale", "agent_fraction", "seeds",
+                "per_seed", "env_steps")
+
+
+def columns(name: str, scale: float) -> list[tuple[str, str, int]]:
+  """The sweep's table columns (header, metric key, env steps) at `scale`."""
+  out = []
+  for prefix, key, steps in SWEEPS[name].columns:
+    s = max(1, int(round(steps * scale)))
+    out.append((f"{prefix}@{plots.steps_label(s)}", key, s))
+  return out
 
 
 def plan(name: str, seeds: int, scale: float, preset: str | None, overrides: dict) -> list[tuple]:
-  """[(run_name, row labels, TrainConfig)] for sweep `name` (levels merged into one program)."""
+  """[(run_name, row labels, TrainConfig)] for sweep `name` (levels merged into one program).
+
+  `overrides`: config fields for every run (not SWEEP_FIELDS). `--scale` multiplies env steps and,
+  unless `overrides` sets it, `eval_every`, so that the scaled table columns have evaluations.
+  """
   if name not in SWEEPS:
     raise ValueError(f"unknown sweep {name!r}; choose from {sorted(SWEEPS)}")
   if not scale > 0:
     raise ValueError(f"--scale must be > 0, got {scale}")
+  clash = sorted(set(overrides) & set(SWEEP_FIELDS))
+  if clash:
+    raise ValueError(f"sweep {name!r} sets {clash} in its runs itself")
   sw = SWEEPS[name]
   groups: dict = {}
   for label, row in sw.rows:
@@ -86,7 +134,9 @@ def plan(name: str, seeds: int, scale: float, preset: str | None, overrides: dic
     base = dict(key)
     kw = {**base, **overrides, "seeds": seeds * len(members)}
     base_cfg = config_lib.load(preset, **{k: v for k, v in kw.items() if k != "seeds"})
-    kw["env_steps"] = max(1, int(round(base_cfg.env_steps * scale)))
+    kw["env_steps"] = max(1, int(round(base_cfg.env_steps * sw.steps_fraction * scale)))
+    if "eval_every" not in overrides:
+      kw["eval_every"] = max(1, int(round(base_cfg.eval_every * scale)))
     if sw.per_seed_level:
       kw["per_seed"] = {"level": [row["level"] for _, row in members for _ in range(seeds)]}
     cfg = config_lib.load(preset, **kw)
@@ -110,7 +160,8 @@ def run_action(logdir: str, resume: bool, cfg: config_lib.TrainConfig | None = N
   if finished and cfg is not None:
     try:
       with open(os.path.join(logdir, "config.json")) as f:
-        finished = json.load(f) == json.loads(cfg.to_json())
+        saved = config_lib.TrainConfig.with_defaults(json.load(f))
+        finished = saved == json.loads(cfg.to_json())
     except (OSError, ValueError):
       finished = False
   return "skip" if finished else "resume"   # stopped early (Ctrl-C: finished false) or killed
@@ -126,12 +177,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--resume", action="store_true", help="resume runs whose dirs exist; skip finished ones "
                       "(a stopped sweep exits 130 after checkpointing its current run)")
   cli.add_fast_compile_argument(parser)
+  group = parser.add_argument_group("config fields for every run of the sweep (as for `train`)")
+  cli.add_config_arguments(group, skip=SWEEP_FIELDS)
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict:
+  """The config flags given (--video-dir, --agent, --eval-episodes, ...), without the sweep's own."""
+  return {k: v for k, v in cli.overrides_from_args(args).items() if k not in SWEEP_FIELDS}
 
 
 def main(args: argparse.Namespace) -> int:
   root = args.logdir or os.path.join("runs", f"sweep-{args.sweep}")
   try:
-    runs = plan(args.sweep, args.seeds, args.scale, args.preset, {})
+    runs = plan(args.sweep, args.seeds, args.scale, args.preset, overrides_from_args(args))
   except ValueError as e:
     print(f"mjx-infopower sweep: error: {e}", file=sys.stderr)
     return 2
@@ -141,7 +199,7 @@ def main(args: argparse.Namespace) -> int:
           + (f" per_seed={cfg.per_seed}" if cfg.per_seed else ""))
   if args.dry_run:
     return 0
-  from mjx_infopower.train import loop, plots  # heavy imports only when running
+  from mjx_infopower.train import loop  # heavy imports only when running
   try:
     cli.apply_fast_compile(args)
     for run_name, _, cfg in runs:
@@ -158,18 +216,20 @@ def main(args: argparse.Namespace) -> int:
     return 2
   sw = SWEEPS[args.sweep]
   records = plots.load_records([os.path.join(root, n) for n, _, _ in runs])
-  rows = []
+  by_label = {}
   for (run_name, labels, cfg) in runs:
-    recs = [r for r in records if r.get("_run", "").endswith(run_name)]
-    for j, label in enumerate(labels):
+    recs = [r for r in records if r.get("_run", "") == run_name]
+    for label in labels:
       if sw.per_seed_level:
         lv = int(label[-1][1:])
-        sel = [r for r in recs if r.get("hp/level") == lv]
+        by_label[label] = [r for r in recs if r.get("hp/level") == lv]
       else:
-        sel = recs
-      rows.append((label, sel))
-  columns = [(h, k, max(1, int(round(s * args.scale)))) for h, k, s in sw.columns]
-  table = plots.table(rows, columns, out_md=os.path.join(root, "table.md"), row_header=list(sw.row_header))
-  plots.learning_curves(records, os.path.join(root, "curves.png"), group_by=("task", "variant", "distractor"))
+        by_label[label] = recs
+  rows = [(label, by_label[label]) for label, _ in sw.rows]     # the paper's row order
+  note = " ".join(x for x in (_STD_NOTE, sw.note) if x)
+  table = plots.table(rows, columns(args.sweep, args.scale), out_md=os.path.join(root, "table.md"),
+                      row_header=list(sw.row_header), bold_within=sw.bold_within, note=note)
+  plots.learning_curves(records, os.path.join(root, "curves.png"),
+                        group_by=("task", "variant", "distractor") + (("level",) if sw.per_seed_level else ()))
   print(table)
   return 0
