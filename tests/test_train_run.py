@@ -205,5 +205,81 @@ def test_memory_estimate_counts_the_replicated_videos_once_per_device():
   memory.check(fewer, memory.estimate(fewer, shapes, env.episode_length, 1, shared={"v": videos}),
                limit, "test", 1)
   # videos alone over the limit: no seed count or capacity fits
-  with pytest.raises(MemoryError, match=r"--seeds 0;.*--replay-capacity 0 frames \(none.*videos alone"):
+  with pytest.raises(MemoryError, match=r"fits: none;.*capacity that fits 2 seeds: none \(the smallest replay this "
+                     r"config accepts is \d+ frames.*videos alone"):
     memory.check(cfg, est, est.shared_bytes, "test", 1)
+
+
+def test_memory_suggestions_fit_and_are_the_largest():
+  """The seed count and capacity a refusal names fit when estimated again, and one more does not
+  (the replay's write counter, not a frame, is part of its bytes)."""
+  import random
+  from types import SimpleNamespace
+  from mjx_infopower.train import memory
+  rng = random.Random(0)
+  for _ in range(3000):
+    frame, other, act = rng.choice([12_317, 49_181, 201]), rng.randint(0, 10**8), rng.randint(0, 10**8)
+    devices, spd, shared = rng.choice([1, 2, 4]), rng.randint(1, 8), rng.choice([0, rng.randint(0, 10**8)])
+
+    def est(capacity, seeds_per_device):
+      replay = capacity * frame + 4
+      return memory.Estimate(state_bytes=other + replay, replay_bytes=replay, activation_bytes=act,
+                             frame_bytes=frame, seeds_per_device=seeds_per_device, shared_bytes=shared,
+                             min_capacity=50)
+    e = est(rng.randint(100, 10**5), spd)
+    limit = rng.randint(1, int(e.per_device / memory.HEADROOM))
+    if e.per_device <= memory.HEADROOM * limit:
+      continue
+    with pytest.raises(MemoryError) as err:
+      memory.check(SimpleNamespace(seeds=spd * devices), e, limit, "t", devices)
+    msg = str(err.value)
+    if "--seeds " in msg:
+      seeds = int(msg.split("--seeds ")[1].split()[0].rstrip(";"))
+      assert seeds > 0 and seeds % devices == 0
+      assert est(e.replay_bytes // frame, seeds // devices).per_device <= memory.HEADROOM * limit
+      assert est(e.replay_bytes // frame, seeds // devices + 1).per_device > memory.HEADROOM * limit
+    if "--replay-capacity " in msg:
+      cap = int(msg.split("--replay-capacity ")[1].split()[0])
+      assert cap >= 50
+      assert est(cap, spd).per_device <= memory.HEADROOM * limit < est(cap + 1, spd).per_device
+
+
+def test_activation_estimate_follows_the_encoder():
+  from mjx_infopower.train import memory
+  # The paper's encoder at 64x64: outputs 31, 14, 6, 2 px; per layer out*(c + 16 c_in) floats:
+  # 961 (32 + 48) + 196 (64 + 512) + 36 (128 + 1024) + 4 (256 + 2048) = 240,464 (patches kept).
+  assert memory.conv_floats(64, (32, 64, 128, 256)) == 240_464
+  assert memory.conv_floats(64, (32, 64, 128, 256), patches=False) == 961 * 32 + 196 * 64 + 36 * 128 + 4 * 256
+  paper = config.load(None, seeds=1)
+  nwj = memory.update_activation_bytes(paper)
+  assert nwj == 50 * 50 * 2 * 4 * 240_464       # ~4.8 GB per seed (XLA on CPU: ~1.9 MB a frame)
+  assert memory.update_activation_bytes(config.load(None, variant="dreamer")) == int(nwj * memory.DECODER_FACTOR)
+  assert memory.update_activation_bytes(config.load("debug")) < nwj / 100   # 2x8 batch, 2 small convs
+
+
+def test_compiled_memory_check_refuses_before_anything_is_recorded(tmp_path, monkeypatch):
+  """A config the estimate lets through, but XLA's analysis of a compiled program does not: a
+  clear error before the first eval, and the new run directory is gone again."""
+  from mjx_infopower.train import memory
+  outer = jax.jit(lambda x: x[:, None] * x).lower(jax.ShapeDtypeStruct((512,), "float32")).compile()
+  assert memory.compiled_temp_bytes(outer) >= 512 * 512 * 4      # its (not donated) output
+  from mjx_infopower.train import sharding
+  mesh = sharding.make_mesh(1)
+  with_consts = sharding.jit_seeds_with_constants(lambda c, x: x[:, None] * c, jax.numpy.ones(512), mesh)
+  assert memory.compiled_temp_bytes(with_consts.lower(jax.ShapeDtypeStruct((1, 512), "float32")).compile()) \
+      >= 512 * 512 * 4                                       # the programs the loop compiles
+  monkeypatch.setattr(memory, "compiled_temp_bytes", lambda exe: 2 * memory.GiB)
+  cfg = config.load("debug", **{**SMALL, "memory_limit_gb": 1.0})
+  run = tmp_path / "run"
+  with pytest.raises(MemoryError, match="XLA's memory analysis of the compiled (iteration|evaluation) program"):
+    loop.run(cfg, str(run), **_factories())
+  assert not run.exists()
+
+
+def test_cpu_limit_is_host_ram_shared_by_host_devices():
+  from mjx_infopower.train import memory
+  limit, source = memory.device_limit_bytes(config.load("debug"))
+  n = len(jax.local_devices())
+  ram = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+  assert "host RAM" in source and 0 < limit <= ram // n
+  assert (f"/ {n} host devices" in source) == (n > 1)

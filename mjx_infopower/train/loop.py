@@ -147,7 +147,17 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   one_seed = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), shapes)
   est = memory.estimate(cfg, one_seed, cfg.episode_len(L), n_dev, shared=consts)
   limit, source = memory.device_limit_bytes(cfg)
-  memory.check(cfg, est, limit, source, n_dev)
+  total_dev = len(jax.devices())
+  memory.check(cfg, est, limit, source, n_dev, total_dev)
+
+  compiled_gib: dict = {}
+
+  def memory_check(name):   # XLA's exact figure, once the program has compiled, before it runs
+    def check(exe):
+      need = memory.check_compiled(cfg, est, exe, name, limit, source, n_dev, total_dev)
+      if need is not None:
+        compiled_gib[name] = need / memory.GiB
+    return check
   abstract = jax.tree.map(
       lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh, weak_type=s.weak_type), shapes)
   purge = None
@@ -181,21 +191,36 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   # program on about one core, so on 2 cores the start-up overlaps. (A finished run resumed
   # compiles nothing.)
   if start < n_iter:
-    iter_v = _compile_ahead(iter_v, abstract)
+    iter_v = _compile_ahead(iter_v, abstract, memory_check("iteration"))
   if start < n_iter or not resume:
-    eval_v = _compile_ahead(eval_v, abstract)
+    eval_v = _compile_ahead(eval_v, abstract, memory_check("evaluation"))
   if not resume:
+    made_dir = not os.path.isdir(logdir)
     os.makedirs(logdir, exist_ok=True)
     if main:
       _write_config(logdir, cfg)
     t0 = time.time()
     state = init_v(keys, hp)
     jax.block_until_ready(state)
+  # XLA's own memory figure for each program, before anything is recorded: a config the estimate
+  # let through stops here, with the run dir as it was (a new one is removed again).
+  try:
+    for fn in (iter_v, eval_v):
+      if hasattr(fn, "ready"):
+        fn.ready()
+  except MemoryError:
+    if not resume and main:
+      os.remove(os.path.join(logdir, "config.json"))
+      if made_dir and not os.listdir(logdir):
+        os.rmdir(logdir)
+    raise
+  if not resume:
     if main:
       print(f"[train] {cfg.task} / {cfg.variant} / distractor {cfg.distractor}: {cfg.seeds} seeds on "
             f"{n_dev} {jax.devices()[0].platform} device(s), {n_iter} iterations; prefill + compile "
-            f"{time.time() - t0:.1f}s; memory estimate {est.per_device / memory.GiB:.2f} GiB/device "
-            f"of {limit / memory.GiB:.1f} ({source})", flush=True)
+            f"{time.time() - t0:.1f}s; memory estimate {est.per_device / memory.GiB:.2f} GiB/device"
+            + "".join(f", {k} program {v:.2f}" for k, v in compiled_gib.items())
+            + f" (XLA) of {limit / memory.GiB:.1f} ({source})", flush=True)
 
   logger = logs.RunLogger(logdir, purge_step=purge) if main else None
   steps_per_iter = cfg.env_steps_per_iteration(L) * cfg.seeds
@@ -249,9 +274,10 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   return summary
 
 
-def _compile_ahead(jitted, abstract) -> Callable:
+def _compile_ahead(jitted, abstract, check: Callable | None = None) -> Callable:
   """`jitted`, compiled for `abstract` on a daemon thread; calling the result waits for the
-  compile, then runs the executable. The process waits for the thread at exit."""
+  compile, runs `check(executable)` the first time (it may raise), then runs the executable. The
+  process waits for the thread at exit."""
   out: dict = {}
 
   def work():
@@ -266,11 +292,18 @@ def _compile_ahead(jitted, abstract) -> Callable:
   # process from C++ ("FATAL: exception not rethrown"): wait for it at exit instead.
   atexit.register(thread.join)
 
-  def call(*args):
+  def ready():
     thread.join()
     if "error" in out:
       raise out["error"]
-    return out["exe"](*args)
+    if check is not None and not out.get("checked"):
+      check(out["exe"])
+      out["checked"] = True
+    return out["exe"]
+
+  def call(*args):
+    return ready()(*args)
+  call.ready = ready
   return call
 
 

@@ -1,16 +1,27 @@
-"""Pre-run device-memory estimate: refuse a seeds x capacity that cannot fit, before allocating.
+"""Device-memory checks: refuse a seeds x capacity that cannot fit, before it runs out of memory.
 
-Per seed: the exact bytes of `RunState` (from `jax.eval_shape` of the init program, so the replay,
-params, optimiser states; nothing is allocated) plus an activation estimate for one iteration:
-- updates: `ACTIVATION_FACTOR` x the float32 image batch B*T*H*W*3*4 bytes (conv activations
-  kept for the backward pass, the RSSM and imagination are small beside them), and
-- collection / evaluation: the trajectories K*(L+1) and eval_episodes*(L+1) frames with their
-  float copies in the encoder.
+Two checks, both raising MemoryError with the largest seed count and replay capacity that fit:
+1. `estimate` + `check`, before anything is allocated. Per seed: the exact bytes of `RunState`
+   (from `jax.eval_shape` of the init program: the replay, params, optimiser states) plus an
+   activation estimate for one iteration:
+   - updates: B*T frames x the encoder's conv activations (`conv_floats`: outputs and, under
+     `conv_impl="patches"`, the patch matrices) x `UPDATE_COPIES` float32 copies kept for the
+     backward pass, x `DECODER_FACTOR` with a reconstruction decoder (the `ba` bound). Calibrated on
+     XLA's own `memory_analysis()` of the update program on CPU at the paper's sizes (64x64, A=6):
+     infopower-nwj 250 / 758 MB of temporaries at B x T = 8x16 / 16x25 (this formula: 246 / 769),
+     dreamer 1076 MB at 16x25 (1115); the RSSM and imagination are small beside the convs
+     (horizon 1 against 15: 774 against 758 MB);
+   - collection / evaluation: the trajectories K*(L+1) and eval_episodes*(L+1) frames with their
+     float copies in the encoder.
+2. `check_compiled`, once each program has compiled and before it first runs: XLA's own
+   `memory_analysis()` of the executable (per device) in place of the activation estimate. The
+   estimate is a heuristic; this one is what XLA will allocate (on GPU and CPU alike), so a
+   config the estimate let through still stops with a clear message before its first iteration,
+   not out of memory later.
 The iteration donates its state, so the state is counted once. The programs' replicated inputs (the
 distractor videos of both splits, `program.make_train_with_constants`) are counted once per device,
-not per seed. `HEADROOM` of the device is kept
-free for XLA's own buffers and fragmentation. The estimate is deliberately simple; it exists to
-turn an out-of-memory crash an hour into a run into a clear message before it starts.
+not per seed. `HEADROOM` of the device is kept free for XLA's own buffers and fragmentation.
+On CPU the limit is the host's RAM (its cgroup limit, if lower), shared by all host devices.
 """
 
 from __future__ import annotations
@@ -22,7 +33,8 @@ import os
 import jax
 import numpy as np
 
-ACTIVATION_FACTOR = 8      # float activations kept per input pixel value during an update (heuristic)
+UPDATE_COPIES = 2.0        # float32 copies of the encoder's conv activations per frame in an update
+DECODER_FACTOR = 1.45      # a reconstruction decoder's (Dreamer's) share on top (calibrated, above)
 HEADROOM = 0.9             # fraction of the device limit the estimate may use
 GiB = 1024 ** 3
 
@@ -35,6 +47,8 @@ class Estimate:
   frame_bytes: int          # replay bytes per frame (for the capacity that fits)
   seeds_per_device: int
   shared_bytes: int = 0     # replicated inputs on every device (the distractor videos; exact)
+  min_capacity: int = 1     # the smallest replay the program accepts (one iteration's frames, seq_len)
+  activation_source: str = "estimated"
 
   @property
   def per_seed(self) -> int:
@@ -45,8 +59,23 @@ class Estimate:
     return self.seeds_per_device * self.per_seed + self.shared_bytes
 
 
+def _host_ram_bytes() -> int:
+  """Physical RAM, or the cgroup's memory limit (containers, CI) when that is lower."""
+  ram = int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+  for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+    try:
+      with open(path) as f:
+        text = f.read().strip()
+    except OSError:
+      continue
+    if text.isdigit():
+      ram = min(ram, int(text))
+  return ram
+
+
 def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
-  """(bytes, where from): --memory-limit-gb, else memory_stats()['bytes_limit'], else host RAM."""
+  """(bytes per device, where from): --memory-limit-gb, else memory_stats()['bytes_limit'], else
+  on CPU the host's RAM divided among its devices; (0, why) where no limit is known (no check)."""
   if cfg.memory_limit_gb > 0:
     return int(cfg.memory_limit_gb * GiB), "--memory-limit-gb"
   device = device or jax.local_devices()[0]
@@ -57,13 +86,38 @@ def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
     stats = None
   if stats and stats.get("bytes_limit"):
     return int(stats["bytes_limit"]), f"{device.platform} memory_stats()['bytes_limit']"
-  return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")), "host RAM (no device memory_stats)"
+  if device.platform == "cpu":
+    n = sum(1 for d in jax.local_devices() if d.platform == "cpu")
+    return _host_ram_bytes() // n, "host RAM" + (f" / {n} host devices" if n > 1 else "")
+  return 0, (f"{device.platform} reports no memory limit: pass --memory-limit-gb to check the "
+             "config against one")
 
 
 def _nbytes(tree) -> int:
   # each array once (the train and eval envs may share one)
   leaves = {id(x): x for x in jax.tree.leaves(tree)}.values()
   return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in leaves)
+
+
+def conv_floats(image_size: int, channels, kernel: int = 4, stride: int = 2, patches: bool = True) -> int:
+  """Floats per frame of a conv stack's outputs (and its patch matrices, `patches`)."""
+  s, c_in, total = image_size, 3, 0
+  for c in channels:
+    s = (s - kernel) // stride + 1
+    total += s * s * (c + (kernel * kernel * c_in if patches else 0))
+    c_in = c
+  return total
+
+
+def update_activation_bytes(cfg) -> int:
+  """One seed's update temporaries (the calibrated estimate of the module docstring)."""
+  from mjx_infopower.agents import config as agents_config
+  acfg = agents_config.load(cfg.variant, dict(cfg.agent))
+  per_frame = UPDATE_COPIES * 4 * conv_floats(cfg.image_size, acfg.encoder_channels,
+                                              patches=acfg.conv_impl == "patches")
+  if acfg.obs_bound == "ba":
+    per_frame *= DECODER_FACTOR
+  return int(cfg.batch_size * cfg.seq_len * per_frame)
 
 
 def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Estimate:
@@ -74,37 +128,76 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
   replay_bytes = _nbytes(shapes.replay)
   frame_bytes = replay_bytes // shapes.replay.obs.shape[0]
   pixels = cfg.image_size * cfg.image_size * 3
-  update_act = ACTIVATION_FACTOR * cfg.batch_size * cfg.seq_len * pixels * 4
   rollout_frames = (cfg.envs_per_seed + cfg.eval_episodes) * (episode_len + 1)
   rollout_act = rollout_frames * pixels * (1 + 4)
   return Estimate(state_bytes=state_bytes, replay_bytes=replay_bytes,
-                  activation_bytes=update_act + rollout_act, frame_bytes=frame_bytes,
+                  activation_bytes=update_activation_bytes(cfg) + rollout_act, frame_bytes=frame_bytes,
                   seeds_per_device=math.ceil(cfg.seeds / num_devices),
-                  shared_bytes=_nbytes(shared) if shared is not None else 0)
+                  shared_bytes=_nbytes(shared) if shared is not None else 0,
+                  min_capacity=max(cfg.envs_per_seed * (episode_len + 1), cfg.seq_len))
 
 
 def _seeds(n: int) -> str:
   return f"{n} seed" + ("" if n == 1 else "s")
 
 
-def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int) -> None:
-  """Raises MemoryError naming the largest seed count and replay capacity that would fit."""
+def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int,
+          total_devices: int | None = None) -> None:
+  """Raises MemoryError naming the largest seed count and replay capacity that would fit.
+
+  num_devices: the devices the seeds are spread over (the mesh); total_devices: all devices the
+  mesh could use (a seed count that is a multiple of it spreads over all of them)."""
+  if limit_bytes <= 0:        # no limit known (device_limit_bytes said why)
+    return
   budget = HEADROOM * limit_bytes
   if est.per_device <= budget:
     return
+  total_devices = total_devices or num_devices
   seed_budget = max(budget - est.shared_bytes, 0)     # what the replicated videos leave for seeds
-  max_seeds = int(seed_budget // est.per_seed) * num_devices
+  max_seeds = int(seed_budget // est.per_seed) * total_devices
   per_seed_budget = seed_budget / est.seeds_per_device
-  non_replay = est.per_seed - est.replay_bytes
-  max_capacity = int((per_seed_budget - non_replay) // est.frame_bytes) if per_seed_budget > non_replay else 0
+  capacity = est.replay_bytes // est.frame_bytes
+  fixed = est.per_seed - capacity * est.frame_bytes   # all but the frames (the replay's counter too)
+  max_capacity = int((per_seed_budget - fixed) // est.frame_bytes) if per_seed_budget > fixed else 0
+  seeds_text = f"--seeds {max_seeds}" if max_seeds > 0 else "none"
+  cap_text = (f"--replay-capacity {max_capacity} frames" if max_capacity >= est.min_capacity else
+              f"none (the smallest replay this config accepts is {est.min_capacity} frames: shrink the "
+              "batch, the networks or the video set)")
   raise MemoryError(
-      f"estimated device memory {est.per_device / GiB:.2f} GiB per device "
+      f"{est.activation_source} device memory {est.per_device / GiB:.2f} GiB per device "
       f"({_seeds(est.seeds_per_device)} x ({est.state_bytes / GiB:.3f} GiB state, of which "
       f"{est.replay_bytes / GiB:.3f} GiB replay, + {est.activation_bytes / GiB:.3f} GiB activations)"
       f" + {est.shared_bytes / GiB:.3f} GiB distractor videos) "
       f"exceeds {HEADROOM:.0%} of the {limit_bytes / GiB:.2f} GiB limit ({source}) on {num_devices} device(s). "
-      f"Largest seed count that fits: --seeds {max_seeds}; largest replay capacity that fits "
-      f"{_seeds(cfg.seeds)}: --replay-capacity {max_capacity} frames"
-      + ("" if max_capacity > 0 else " (none: shrink the batch, the networks or the video set)")
+      f"Largest seed count that fits: {seeds_text}"
+      + (f" (a multiple of {total_devices} spreads over all {total_devices} devices)"
+         if max_seeds > 0 and total_devices > 1 else "")
+      + f"; largest replay capacity that fits {_seeds(cfg.seeds)}: {cap_text}"
       + (f". The distractor videos alone ({est.shared_bytes / GiB:.3f} GiB, on every device) use the "
          f"budget up: fewer or shorter videos in --video-dir" if est.shared_bytes >= budget else ""))
+
+
+def compiled_temp_bytes(executable) -> int | None:
+  """What a compiled program allocates per device beyond its (donated) inputs: temporaries plus
+  outputs that do not reuse an input's buffer; None where XLA gives no memory analysis."""
+  try:
+    ma = executable.memory_analysis()
+  except Exception:  # not implemented on this backend
+    return None
+  if ma is None:
+    return None
+  return int(ma.temp_size_in_bytes + max(ma.output_size_in_bytes - ma.alias_size_in_bytes, 0))
+
+
+def check_compiled(cfg, est: Estimate, executable, name: str, limit_bytes: int, source: str,
+                   num_devices: int, total_devices: int | None = None) -> int | None:
+  """`check` with the activations replaced by what the compiled program `executable` allocates;
+  returns those bytes per device (None where XLA gives no analysis)."""
+  temp = compiled_temp_bytes(executable)
+  if temp is None:
+    return None
+  exact = dataclasses.replace(
+      est, activation_bytes=math.ceil(temp / est.seeds_per_device),
+      activation_source=f"XLA's memory analysis of the compiled {name} program:")
+  check(cfg, exact, limit_bytes, source, num_devices, total_devices)
+  return exact.per_device

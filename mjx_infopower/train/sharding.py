@@ -133,6 +133,18 @@ class _Lowered:
   def as_text(self) -> str:
     return self._lowered.as_text()
 
-  def compile(self):
-    exe, constants = self._lowered.compile(), self._constants
-    return lambda *args: exe(constants, args)
+  def compile(self) -> "_Compiled":
+    return _Compiled(self._lowered.compile(), self._constants)
+
+
+class _Compiled:
+  """The executable, called with `*args` alone; `memory_analysis()` is XLA's (memory.py)."""
+
+  def __init__(self, exe, constants):
+    self._exe, self._constants = exe, constants
+
+  def __call__(self, *args):
+    return self._exe(self._constants, args)
+
+  def memory_analysis(self):
+    return self._exe.memory_analysis()
