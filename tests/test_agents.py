@@ -318,3 +318,28 @@ def test_model_gradient_ignores_the_actor_and_policy_bonus_forms():
   np.testing.assert_allclose(mets[True]["behavior/empowerment"] - mets[False]["behavior/empowerment"],
                              mets[False]["behavior/entropy"], rtol=1e-4, atol=1e-5)
   assert abs(float(mets[False]["behavior/entropy"])) > 1e-3   # the check above is not 0 == 0
+
+
+def test_actions_align_with_the_latents_they_lead_into():
+  """batch["action"][t] is the action taken *before* o_t (the paper's a_{t-1} for z_t): it moves
+  z_t onwards, not the earlier latents; at an episode start it is ignored altogether (the latent
+  restarts and the inverse term skips the transition into a new episode)."""
+  agent = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
+  ts = agent.init(jax.random.PRNGKey(0))
+  batch = make_batch()
+
+  @jax.jit
+  def loss(b):
+    _, (post, metrics, _) = world_model.model_loss(agent.nets, agent.config, ts.params["model"],
+                                                   ts.params["actor"], b, ts.lam, ts.c0,
+                                                   jax.random.PRNGKey(3))
+    return rssm.feature(post), metrics
+  feat, m = loss(batch)
+  for b, t in ((1, 5), (2, 0)):                          # first frames (make_batch's boundaries)
+    _, m2 = loss({**batch, "action": batch["action"].at[b, t].set(0.9)})
+    for k in m:
+      assert float(m2[k]) == float(m[k]), (b, t, k)
+  feat2, m2 = loss({**batch, "action": batch["action"].at[0, 3].set(-0.9)})
+  moved = np.asarray(jnp.abs(feat2 - feat)[0].max(-1))
+  assert (moved[:3] == 0).all() and (moved[3:] > 0).all(), moved
+  assert float(m2["loss/inverse"]) != float(m["loss/inverse"])

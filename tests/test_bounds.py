@@ -202,3 +202,13 @@ def test_infonce_saturates_at_log_n():
   d, rho, n = 2, 0.999, 8
   est = _estimate(bounds.infonce, _optimal_critic(d, rho, 0.0), d, rho, n, reps=16)
   assert math.log(n) - 0.3 < est <= math.log(n) + 1e-6, est
+
+
+def test_nwj_stays_finite_for_huge_scores():
+  """One runaway negative score must not make the estimate or its gradient -inf / NaN."""
+  s = jnp.zeros((2500, 2500)).at[0, 1].set(150.0)
+  value, grad = jax.value_and_grad(bounds.nwj)(s)
+  assert np.isfinite(float(value)) and bool(jnp.all(jnp.isfinite(grad)))
+  assert float(grad[0, 1]) == 0.0                       # capped: that score no longer pushes
+  small = jax.random.normal(jax.random.PRNGKey(0), (6, 6)) * 5
+  assert float(bounds.nwj(small)) == float(bounds.nwj(small, cap=jnp.inf))   # untouched below it

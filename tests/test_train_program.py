@@ -123,6 +123,16 @@ def test_constants_as_inputs_equal_closed_over_constants():
   text = as_input.lower(jnp.ones(cfg.seeds, jnp.int32)).as_text()
   assert len(closed) > big.nbytes and len(text) < big.nbytes / 10, (len(closed), len(text))
 
+  # Collection draws the train env's videos and evaluation the test env's: with a train background
+  # of 200 every replay pixel is >= 100 (FakeEnv: max(image, background / 2)); the eval frames,
+  # over a background of 2, are not.
+  envs = FakeEnv(background=np.full((8, 8, 3), 200, np.uint8)), FakeEnv(background=np.full((8, 8, 3), 2, np.uint8))
+  consts, init_c, _, eval_c = program.make_train_with_constants(cfg, *envs, FakeAgent())
+  state = sharding.jit_seeds_with_constants(init_c, consts, mesh)(keys, hp)
+  frames = np.asarray(sharding.jit_seeds_with_constants(eval_c, consts, mesh)(state)["frames"])
+  written = int(np.asarray(state.replay.written)[0])
+  assert np.asarray(state.replay.obs)[:, :written].min() >= 100 and frames.min() < 100
+
 
 def test_a_wrapped_env_keeps_its_arrays_closed_over():
   """An env whose class lacks constants / with_constants but forwards attributes to an inner env

@@ -31,12 +31,19 @@ def _check_scores(scores):
   return jnp.asarray(scores, jnp.float32)
 
 
-def nwj(scores):
+NWJ_SCORE_CAP = 80.0   # exp(80 - 1) ~ 2e34: finite in float32, whatever N
+
+
+def nwj(scores, cap: float = NWJ_SCORE_CAP):
   """NWJ estimate (nats per sample): mean_i S_ii - e^{-1} mean_{i != j} exp(S_ij).
 
-  The off-diagonal mean is formed with a log-sum-exp so large scores do not overflow early.
+  The off-diagonal mean is formed with a log-sum-exp, and the scores are capped at `cap`
+  (min(S, cap), diagonal too: the bound holds for any critic, and this one is f = min(f, cap)):
+  without the cap one off-diagonal score above ~104 at N = 2500 makes the estimate and its gradient
+  -inf, which gradient clipping cannot repair. Scores below the cap are untouched (the optimal
+  critic, 1 + log p/q, sits at a few nats).
   """
-  s = _check_scores(scores)
+  s = jnp.minimum(_check_scores(scores), cap)
   n = s.shape[0]
   eye = jnp.eye(n, dtype=bool)
   joint = jnp.mean(jnp.diagonal(s))

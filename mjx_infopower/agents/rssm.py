@@ -32,8 +32,9 @@ def feature(state: State):
 
 
 class GRU(nn.Module):
-  """GRU cell with all three gates from one matmul of [x, h] (DreamerV2's cell, which is the Keras
-  GRU of Dreamer with fused weights): one kernel per step instead of six."""
+  """GRU cell with all three gates from one matmul of [x, h]: DreamerV2's cell (the reset gate
+  scales the whole candidate pre-activation, the update gate has a -1 bias), not Keras's GRU of
+  Dreamer v1; one kernel per step instead of six."""
   features: int
   dtype: Any = jnp.float32
 

@@ -16,6 +16,8 @@ on -L / T: dividing by the constant T keeps Adam and the clip-at-100 on Dreamer'
 and changes no optimum.
 lambda then takes a projected dual step lambda <- clip(lambda - dual_lr (C - c0), 0, lambda_max)
 with C measured on the batch (it rises while the constraint is violated, falls to 0 once met).
+At the defaults (lambda_init = lambda_max = 1, and every C_t < 0 < c0: README "Decisions") the
+step never moves lambda off its cap.
 With `dual=False` (Dreamer, C-Dreamer) lambda stays 1 and -L / T is the plain per-step objective
 (Dreamer's ELBO for obs_bound="ba").
 """

@@ -59,7 +59,8 @@ class TrainConfig:
   batch_size: int = _f(50, "sequences per update batch (paper: 50)")
   seq_len: int = _f(50, "sequence length of a batch (paper: 50)")
   envs_per_seed: int = _f(1, "K envs collected in parallel per seed per iteration (paper: 1)")
-  episode_steps: int = _f(0, "agent steps per collected episode (0 = env.episode_length, 500 at repeat 2)")
+  episode_steps: int = _f(0, "agent steps per collected and per evaluation episode (0 = env.episode_length, "
+                          "500 at repeat 2; a shorter one makes eval/return a partial-episode return)")
   replay_capacity: int = _f(0, "replay frames per seed (0 = every frame of the run, the paper's setting)")
 
   # Evaluation.
