@@ -10,7 +10,9 @@ Two checks, both raising MemoryError with the largest seed count and replay capa
      XLA's own `memory_analysis()` of the update program on CPU at the paper's sizes (64x64, A=6):
      infopower-nwj 250 / 758 MB of temporaries at B x T = 8x16 / 16x25 (this formula: 246 / 769),
      dreamer 1076 MB at 16x25 (1115); the RSSM and imagination are small beside the convs
-     (horizon 1 against 15: 774 against 758 MB);
+     (horizon 1 against 15: 774 against 758 MB). This check counts `EARLY_SHARE` of that: a GPU's
+     buffer assignment is not CPU's and was not measured, and refusing a run that fits is worse
+     than letting check 2 (exact) refuse it once compiled;
    - collection / evaluation: the trajectories K*(L+1) and eval_episodes*(L+1) frames with their
      float copies in the encoder.
 2. `check_compiled`, once each program has compiled and before it first runs: XLA's own
@@ -35,6 +37,7 @@ import numpy as np
 
 UPDATE_COPIES = 2.0        # float32 copies of the encoder's conv activations per frame in an update
 DECODER_FACTOR = 1.45      # a reconstruction decoder's (Dreamer's) share on top (calibrated, above)
+EARLY_SHARE = 0.5          # of those activations counted before compiling (check 2 has XLA's figure)
 HEADROOM = 0.9             # fraction of the device limit the estimate may use
 GiB = 1024 ** 3
 
@@ -131,7 +134,8 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
   rollout_frames = (cfg.envs_per_seed + cfg.eval_episodes) * (episode_len + 1)
   rollout_act = rollout_frames * pixels * (1 + 4)
   return Estimate(state_bytes=state_bytes, replay_bytes=replay_bytes,
-                  activation_bytes=update_activation_bytes(cfg) + rollout_act, frame_bytes=frame_bytes,
+                  activation_bytes=int(EARLY_SHARE * update_activation_bytes(cfg)) + rollout_act,
+                  frame_bytes=frame_bytes,
                   seeds_per_device=math.ceil(cfg.seeds / num_devices),
                   shared_bytes=_nbytes(shared) if shared is not None else 0,
                   min_capacity=max(cfg.envs_per_seed * (episode_len + 1), cfg.seq_len))
