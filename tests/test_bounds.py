@@ -205,10 +205,16 @@ def test_infonce_saturates_at_log_n():
 
 
 def test_nwj_stays_finite_for_huge_scores():
-  """One runaway negative score must not make the estimate or its gradient -inf / NaN."""
-  s = jnp.zeros((2500, 2500)).at[0, 1].set(150.0)
-  value, grad = jax.value_and_grad(bounds.nwj)(s)
-  assert np.isfinite(float(value)) and bool(jnp.all(jnp.isfinite(grad)))
-  assert float(grad[0, 1]) == 0.0                       # capped: that score no longer pushes
+  """One runaway negative score must not make the estimate, its gradient or the gradient's global
+  norm (what the clip at 100 divides by) inf / NaN, and the gradient must still push it down."""
+  for big in (62.0, 80.0, 150.0, 1e4):
+    s = jnp.zeros((2500, 2500)).at[0, 1].set(big)
+    value, grad = jax.value_and_grad(bounds.nwj)(s)
+    norm = optax.global_norm(grad)
+    assert np.isfinite(float(value)) and np.isfinite(float(norm)), (big, value, norm)
+    assert float(grad[0, 1]) < 0                        # ascent on the bound lowers that score
   small = jax.random.normal(jax.random.PRNGKey(0), (6, 6)) * 5
   assert float(bounds.nwj(small)) == float(bounds.nwj(small, cap=jnp.inf))   # untouched below it
+  x = jnp.array([-5.0, 29.0, 30.0, 31.0, 1e6])
+  np.testing.assert_allclose(bounds.soft_cap(x, 30.0), [-5.0, 29.0, 30.0, 30 + np.log(2), 30 + np.log1p(1e6 - 30)],
+                             rtol=1e-6)

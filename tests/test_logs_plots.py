@@ -149,10 +149,10 @@ def test_learning_curves_table_and_summary(tmp_path):
     ], text
     assert "–" in plots.table({"x": str(a)}, ["Rew@2M"])  # no record near 2M
     # A run stopped short of the column is shown with the step it reached, not as 1M.
-    short = [{"seed": 0, "env_steps": st, "eval/return": 5.0, "eval_every": 10_000}
-             for st in (497_000, 957_000)]
+    short = [{"seed": 0, "env_steps": st, "eval/return": 5.0} for st in range(7_000, 958_000, 10_000)]
     assert "5.00 ± 0.00 (at 957k)" in plots.table({"x": short}, ["Rew@1M"])
-    assert "(at" not in plots.table({"x": short}, ["Rew@500k"])   # 3k off: within one eval interval
+    for col in ("Rew@500k", "Rew@100k"):                   # 3k off: within one eval interval
+      assert "(at" not in plots.table({"x": short}, [col])
     # Bold within groups of rows: each task's best, not the table's.
     grouped = plots.table([(("t1", "a"), [{"env_steps": 10, "eval/return": 1.0}]),
                            (("t1", "b"), [{"env_steps": 10, "eval/return": 2.0}]),

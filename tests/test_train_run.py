@@ -274,12 +274,28 @@ def test_compiled_memory_check_refuses_before_anything_is_recorded(tmp_path, mon
   with pytest.raises(MemoryError, match="XLA's memory analysis of the compiled (iteration|evaluation) program"):
     loop.run(cfg, str(run), **_factories())
   assert not run.exists()
+  # --resume of a run stopped before its first checkpoint: refused the same way, its files kept
+  run.mkdir()
+  (run / "config.json").write_text(cfg.to_json())
+  (run / "metrics.jsonl").write_text("")
+  with pytest.raises(MemoryError):
+    loop.run(cfg, str(run), resume=True, **_factories())
+  assert (run / "config.json").read_text() == cfg.to_json()
 
 
-def test_cpu_limit_is_host_ram_shared_by_host_devices():
+def test_cpu_limit_is_host_ram_shared_by_the_meshs_devices(tmp_path, monkeypatch):
   from mjx_infopower.train import memory
-  limit, source = memory.device_limit_bytes(config.load("debug"))
-  n = len(jax.local_devices())
+  cfg = config.load("debug")
   ram = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-  assert "host RAM" in source and 0 < limit <= ram // n
-  assert (f"/ {n} host devices" in source) == (n > 1)
+  monkeypatch.setattr(memory, "CGROUP_LIMIT_FILES", ())
+  limit, source = memory.device_limit_bytes(cfg)
+  assert limit == ram and source == "host RAM"
+  monkeypatch.setattr(jax, "local_devices", lambda: [jax.devices()[0]] * 4)   # 4 host devices
+  for used in (2, 4):
+    assert memory.device_limit_bytes(cfg, num_devices=used) == (ram // used, f"host RAM / {used} host devices")
+  small = tmp_path / "memory.max"                        # a container's cgroup limit below the RAM
+  small.write_text("1073741824\n")
+  monkeypatch.setattr(memory, "CGROUP_LIMIT_FILES", (str(tmp_path / "missing"), str(small)))
+  assert memory.device_limit_bytes(cfg, num_devices=2)[0] == 1073741824 // 2
+  small.write_text("max\n")                              # cgroup v2: no limit
+  assert memory.device_limit_bytes(cfg)[0] == ram

@@ -31,19 +31,26 @@ def _check_scores(scores):
   return jnp.asarray(scores, jnp.float32)
 
 
-NWJ_SCORE_CAP = 80.0   # exp(80 - 1) ~ 2e34: finite in float32, whatever N
+NWJ_SCORE_CAP = 30.0   # scores above it grow logarithmically (see nwj)
+
+
+def soft_cap(scores, cap: float):
+  """s below `cap`; cap + log(1 + s - cap) above it, so exp(f) = e^cap (1 + s - cap) grows
+  linearly in s there: its gradient stays e^cap, and no NaN comes from either branch."""
+  return jnp.minimum(scores, cap) + jnp.log1p(jnp.maximum(scores - cap, 0.0))
 
 
 def nwj(scores, cap: float = NWJ_SCORE_CAP):
-  """NWJ estimate (nats per sample): mean_i S_ii - e^{-1} mean_{i != j} exp(S_ij).
+  """NWJ estimate (nats per sample): mean_i f_ii - e^{-1} mean_{i != j} exp(f_ij), f = soft_cap(S).
 
-  The off-diagonal mean is formed with a log-sum-exp, and the scores are capped at `cap`
-  (min(S, cap), diagonal too: the bound holds for any critic, and this one is f = min(f, cap)):
-  without the cap one off-diagonal score above ~104 at N = 2500 makes the estimate and its gradient
-  -inf, which gradient clipping cannot repair. Scores below the cap are untouched (the optimal
-  critic, 1 + log p/q, sits at a few nats).
+  The off-diagonal mean is formed with a log-sum-exp. Raw exp(S) overflows float32 for one
+  off-diagonal score above ~104 at N = 2500 (-inf estimate and gradient), and the squared
+  gradient behind the global-norm clip from ~62 (an inf norm: the whole update zeroed). The
+  soft cap leaves scores below `cap` untouched (the optimal critic, 1 + log p/q, sits at a few
+  nats), keeps a bounded gradient that pulls a runaway score back, and the bound holds for any
+  critic, this one included.
   """
-  s = jnp.minimum(_check_scores(scores), cap)
+  s = soft_cap(_check_scores(scores), cap)
   n = s.shape[0]
   eye = jnp.eye(n, dtype=bool)
   joint = jnp.mean(jnp.diagonal(s))

@@ -146,7 +146,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   shapes = jax.eval_shape(init_v, keys, hp)
   one_seed = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), shapes)
   est = memory.estimate(cfg, one_seed, cfg.episode_len(L), n_dev, shared=consts)
-  limit, source = memory.device_limit_bytes(cfg)
+  limit, source = memory.device_limit_bytes(cfg, num_devices=mesh.local_mesh.devices.size)
   total_dev = len(jax.devices())
   memory.check(cfg, est, limit, source, n_dev, total_dev)
 
@@ -194,8 +194,10 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
     iter_v = _compile_ahead(iter_v, abstract, memory_check("iteration"))
   if start < n_iter or not resume:
     eval_v = _compile_ahead(eval_v, abstract, memory_check("evaluation"))
+  fresh = False          # this call made the run dir (or found it empty): a refusal undoes it
   if not resume:
     made_dir = not os.path.isdir(logdir)
+    fresh = made_dir or not os.listdir(logdir)
     os.makedirs(logdir, exist_ok=True)
     if main:
       _write_config(logdir, cfg)
@@ -209,7 +211,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
       if hasattr(fn, "ready"):
         fn.ready()
   except MemoryError:
-    if not resume and main:
+    if fresh and main:
       os.remove(os.path.join(logdir, "config.json"))
       if made_dir and not os.listdir(logdir):
         os.rmdir(logdir)

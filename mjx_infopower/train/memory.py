@@ -62,10 +62,13 @@ class Estimate:
     return self.seeds_per_device * self.per_seed + self.shared_bytes
 
 
+CGROUP_LIMIT_FILES = ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes")
+
+
 def _host_ram_bytes() -> int:
   """Physical RAM, or the cgroup's memory limit (containers, CI) when that is lower."""
   ram = int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-  for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+  for path in CGROUP_LIMIT_FILES:
     try:
       with open(path) as f:
         text = f.read().strip()
@@ -76,9 +79,10 @@ def _host_ram_bytes() -> int:
   return ram
 
 
-def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
+def device_limit_bytes(cfg, device=None, num_devices: int = 1) -> tuple[int, str]:
   """(bytes per device, where from): --memory-limit-gb, else memory_stats()['bytes_limit'], else
-  on CPU the host's RAM divided among its devices; (0, why) where no limit is known (no check)."""
+  on CPU the host's RAM divided among the `num_devices` (host) devices the run's mesh uses;
+  (0, why) where no limit is known (no check)."""
   if cfg.memory_limit_gb > 0:
     return int(cfg.memory_limit_gb * GiB), "--memory-limit-gb"
   device = device or jax.local_devices()[0]
@@ -90,7 +94,7 @@ def device_limit_bytes(cfg, device=None) -> tuple[int, str]:
   if stats and stats.get("bytes_limit"):
     return int(stats["bytes_limit"]), f"{device.platform} memory_stats()['bytes_limit']"
   if device.platform == "cpu":
-    n = sum(1 for d in jax.local_devices() if d.platform == "cpu")
+    n = max(1, min(num_devices, len(jax.local_devices())))
     return _host_ram_bytes() // n, "host RAM" + (f" / {n} host devices" if n > 1 else "")
   return 0, (f"{device.platform} reports no memory limit: pass --memory-limit-gb to check the "
              "config against one")

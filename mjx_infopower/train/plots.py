@@ -185,20 +185,23 @@ def parse_column(col: str | tuple) -> tuple[str, str, int]:
     return col, ALIASES.get(key, key), parse_steps(steps)
 
 
-def values_at(records: Iterable[dict], key: str, steps: int, tolerance: float = 0.05) -> list[tuple[int, float]]:
-    """Per seed, (env steps, value) of `key` at the record nearest `steps` within tolerance * steps."""
+def values_at(records: Iterable[dict], key: str, steps: int, tolerance: float = 0.05) -> list[tuple[int, float, float]]:
+    """Per seed, (env steps, value, spacing) of `key` at the record nearest `steps` within
+    tolerance * steps; spacing is the median gap between that seed's records (its eval interval),
+    0 for a single record."""
     out = []
     for s in per_seed_series(records, key).values():
         near = [x for x in s if abs(x - steps) <= tolerance * steps]
         if near:
             x = min(near, key=lambda x: (abs(x - steps), x))
-            out.append((x, s[x]))
+            gaps = np.diff(sorted(s))
+            out.append((x, s[x], float(np.median(gaps)) if len(gaps) else 0.0))
     return out
 
 
 def value_at(records: Iterable[dict], key: str, steps: int, tolerance: float = 0.05) -> list[float]:
     """Per seed, the value of `key` at the record nearest `steps` within tolerance * steps."""
-    return [v for _, v in values_at(records, key, steps, tolerance)]
+    return [v for _, v, _ in values_at(records, key, steps, tolerance)]
 
 
 def steps_label(steps: int) -> str:
@@ -224,8 +227,8 @@ def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
     "Sim@1M"] (Rew = eval/return, Sim = sim) or (header, key, env_steps) tuples. A seed counts at
     a step if it has a record within `tolerance` * steps of it (evals rarely land exactly on
     500k); "–" where no seed does. A cell whose records lie further from the column than
-    `exact` * steps and the runs' eval interval (`eval_every`, from config.json) says where they
-    are, "(at 957k)" (a run stopped short of 1M is not shown as 1M), and a
+    `exact` * steps and the seed's eval interval (the median gap between its records) says where
+    they are, "(at 957k)" (a run stopped short of 1M is not shown as 1M), and a
     cell from fewer seeds than the row has says "(n=3)". Bold marks the best mean per column
     (higher is better), over the whole table or, with `bold_within=i`, within each group of rows
     whose i-th label part is equal (per task, per level: as the paper bolds). `note` is printed
@@ -246,13 +249,12 @@ def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
             raise ValueError(f"row label {label!r} has {len(labels)} parts but row_header has {len(headers)}")
         recs = load_records(source)
         cells, row_stats = [str(v) for v in labels], []
-        period = max((r["eval_every"] for r in recs if _finite(r.get("eval_every"))), default=0)
         for _, key, steps in cols:
             found = values_at(recs, key, steps, tolerance)
-            vals = [v for _, v in found]
-            far = max(found, key=lambda f: abs(f[0] - steps))[0] if found else steps
-            row_stats.append((float(np.mean(vals)), float(np.std(vals)), len(vals),
-                              far if abs(far - steps) > max(exact * steps, period) else None) if vals else None)
+            vals = [v for _, v, _ in found]
+            far = [x for x, _, gap in found if abs(x - steps) > max(exact * steps, gap)]
+            far = max(far, key=lambda x: abs(x - steps)) if far else None
+            row_stats.append((float(np.mean(vals)), float(np.std(vals)), len(vals), far) if vals else None)
         seeds = len(per_seed_series(recs, "env_steps"))
         group = labels[bold_within] if bold_within is not None else None
         body.append((cells, row_stats, seeds, group))

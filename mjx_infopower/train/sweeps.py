@@ -79,7 +79,7 @@ SWEEPS: dict[str, Sweep] = {
                                   for t in ("walker-run", "cheetah-run", "hopper-stand", "ball_in_cup-catch",
                                             "walker-walk", "finger-spin", "hopper-hop")),
                        columns=_rew_sim((500_000, 800_000), sim=False), row_header=("Task",),
-                       steps_fraction=0.8,
+                       steps_fraction=0.8, bold_within=0,      # one row per task: nothing to bold
                        note="Table 2's videos are Kinetics 'driving car' clips in grey, without agent "
                             "videos: pass them with --video-dir (without it, the procedural videos in "
                             "grey). Its TIA and DBC columns are copied from those papers."),
