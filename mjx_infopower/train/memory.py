@@ -172,11 +172,11 @@ def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int,
               f"none (the smallest replay this config accepts is {est.min_capacity} frames: shrink the "
               "batch, the networks or the video set)")
   raise MemoryError(
-      f"{est.activation_source} device memory {est.per_device / GiB:.2f} GiB per device "
+      f"{est.activation_source} device memory {est.per_device / GiB:.3g} GiB per device "
       f"({_seeds(est.seeds_per_device)} x ({est.state_bytes / GiB:.3f} GiB state, of which "
       f"{est.replay_bytes / GiB:.3f} GiB replay, + {est.activation_bytes / GiB:.3f} GiB activations)"
       f" + {est.shared_bytes / GiB:.3f} GiB distractor videos) "
-      f"exceeds {HEADROOM:.0%} of the {limit_bytes / GiB:.2f} GiB limit ({source}) on {num_devices} device(s). "
+      f"exceeds {HEADROOM:.0%} of the {limit_bytes / GiB:.3g} GiB limit ({source}) on {num_devices} device(s). "
       f"Largest seed count that fits: {seeds_text}"
       + (f" (a multiple of {total_devices} spreads over all {total_devices} devices)"
          if max_seeds > 0 and total_devices > 1 else "")
