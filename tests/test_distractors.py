@@ -364,6 +364,12 @@ def test_skip_unreadable_warns_and_lists(tmp_path):
     assert names == ["good"] and vids.shape == (1, 2, 8, 8, 3)
     msg = " ".join(str(w.message) for w in caught)
     assert "broken.avi" in msg and "1.png" in msg
+    with warnings.catch_warnings(record=True) as caught:   # from the cache: listed again
+        warnings.simplefilter("always")
+        _, _, hit = video_files.load(str(d), size=8, frames=2, split="all",
+                                     cache_dir=str(tmp_path / "c"), skip_unreadable=True)
+    msg = " ".join(str(w.message) for w in caught)
+    assert hit and "broken.avi" in msg and "1.png" in msg and "when the cache was built" in msg
     only_bad = tmp_path / "only_bad"
     only_bad.mkdir()
     (only_bad / "x.mp4").write_bytes(b"nope")

@@ -120,14 +120,19 @@ def _decode_all(paths, size, frames, grayscale, skip_unreadable):
         videos.append(convert.fix_length(v, frames))
         names.append(os.path.basename(path))
     if skipped:
-        warnings.warn(f"skipped {len(skipped)} unreadable video(s)/frame(s): {skipped}", stacklevel=3)
+        _warn_skipped(skipped)
     if not videos:
         raise ValueError(f"nothing decodable among {len(paths)} video(s) of the split in {os.path.dirname(paths[0])}: "
                          f"{[os.path.basename(p) for p in paths]}")
     out = convert.stack(videos)
     if grayscale:
         out = convert.to_grayscale(out)
-    return out, names
+    return out, names, skipped
+
+
+def _warn_skipped(skipped, cached: bool = False) -> None:
+    warnings.warn(f"skipped {len(skipped)} unreadable video(s)/frame(s)"
+                  + (" (when the cache was built)" if cached else "") + f": {list(skipped)}", stacklevel=4)
 
 
 def load(video_dir: str, size: int = 64, frames: int = 100, grayscale: bool = False,
@@ -156,8 +161,10 @@ def load(video_dir: str, size: int = 64, frames: int = 100, grayscale: bool = Fa
                         "grayscale": bool(grayscale), "skip_unreadable": bool(skip_unreadable)})
 
     def build():
-        arr, names = _decode_all(chosen, size, frames, grayscale, skip_unreadable)
-        return {"videos": arr, "names": np.asarray(names)}
+        arr, names, skipped = _decode_all(chosen, size, frames, grayscale, skip_unreadable)
+        return {"videos": arr, "names": np.asarray(names), "skipped": np.asarray(skipped, dtype=str)}
 
     arrays, hit = cache.cached(cache.path_for(cache_dir, "videos", digest), build)
+    if hit and len(arrays.get("skipped", ())):   # a cache hit lists them again
+        _warn_skipped([str(p) for p in arrays["skipped"]], cached=True)
     return arrays["videos"], [str(n) for n in arrays["names"]], hit
