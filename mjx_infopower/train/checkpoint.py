@@ -129,7 +129,7 @@ def check_config(meta: dict, cfg: config_lib.TrainConfig, path: str, capacity: i
                           f"this config {capacity}; pass --replay-capacity {meta.get('capacity')} to "
                           "continue it (with replay_capacity 0 the capacity follows --env-steps)")
   saved = config_lib.TrainConfig.with_defaults(meta["config"])
-  now = json.loads(json.dumps(dataclasses.asdict(cfg)))  # same JSON normalisation as the saved one
+  now = cfg.json_dict()                                # same JSON normalisation as the saved one
   diff = sorted(k for k in set(saved) | set(now)
                 if k not in config_lib.RESUMABLE_FIELDS + ("replay_capacity",) and saved.get(k) != now.get(k))
   if diff:

@@ -157,12 +157,15 @@ class TrainConfig:
   def to_json(self) -> str:
     return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
 
+  def json_dict(self) -> dict[str, Any]:
+    """The config as config.json holds it (JSON's normalisation: tuples become lists)."""
+    return json.loads(self.to_json())
+
   @staticmethod
   def with_defaults(saved: dict[str, Any]) -> dict[str, Any]:
     """A saved config.json dict with the fields added since it was written at their defaults
     (as JSON normalises them), so an older run compares equal to the config it was made with."""
-    defaults = json.loads(json.dumps(dataclasses.asdict(TrainConfig())))
-    return {**defaults, **saved}
+    return {**TrainConfig().json_dict(), **saved}
 
   @classmethod
   def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":

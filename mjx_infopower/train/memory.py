@@ -23,7 +23,8 @@ Two checks, both raising MemoryError with the largest seed count and replay capa
 The iteration donates its state, so the state is counted once. The programs' replicated inputs (the
 distractor videos of both splits, `program.make_train_with_constants`) are counted once per device,
 not per seed. `HEADROOM` of the device is kept free for XLA's own buffers and fragmentation.
-On CPU the limit is the host's RAM (its cgroup limit, if lower), shared by all host devices.
+On CPU the limit is the host's RAM (its cgroup limit, if lower), shared by the host devices the
+run's mesh uses.
 """
 
 from __future__ import annotations

@@ -242,7 +242,7 @@ def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
     else:
         pairs = list(group_records(rows, group_by).items())
     headers = [row_header] if isinstance(row_header, str) else list(row_header)
-    body, stats = [], []
+    body = []
     for label, source in pairs:
         labels = list(label) if isinstance(label, tuple) else [label]
         if len(labels) != len(headers):
@@ -258,15 +258,12 @@ def table(rows: Any, columns: Sequence[str | tuple], out_md: str | None = None,
         seeds = len(per_seed_series(recs, "env_steps"))
         group = labels[bold_within] if bold_within is not None else None
         body.append((cells, row_stats, seeds, group))
-        stats.append((group, row_stats))
-    best = {}
-    for group, row_stats in stats:
+    best, group_size = {}, {}            # per (group, column): the best mean; per group: its rows
+    for _, row_stats, _, group in body:
+        group_size[group] = group_size.get(group, 0) + 1
         for j, st in enumerate(row_stats):
             if st is not None and ((group, j) not in best or st[0] > best[group, j]):
                 best[group, j] = st[0]
-    group_size = {}
-    for *_, group in body:
-        group_size[group] = group_size.get(group, 0) + 1
     lines = ["| " + " | ".join(headers + [c[0] for c in cols] + (["Seeds"] if show_seeds else [])) + " |",
              "|" + "|".join([":--"] * len(headers) + ["--:"] * (len(cols) + int(show_seeds))) + "|"]
     for cells, row_stats, seeds, group in body:

@@ -161,7 +161,7 @@ def run_action(logdir: str, resume: bool, cfg: config_lib.TrainConfig | None = N
     try:
       with open(os.path.join(logdir, "config.json")) as f:
         saved = config_lib.TrainConfig.with_defaults(json.load(f))
-        finished = saved == json.loads(cfg.to_json())
+        finished = saved == cfg.json_dict()
     except (OSError, ValueError):
       finished = False
   return "skip" if finished else "resume"   # stopped early (Ctrl-C: finished false) or killed
