@@ -32,6 +32,7 @@ from kernels import raytrace
 from kernels.raytrace import Vec3
 from mjx_infopower.render import intersect
 from mjx_infopower.render import scene as scene_lib
+from mjx_infopower.render import shading
 
 _NCOL = 18  # scene.attribute_table's columns
 _COL = {k: sl.start for k, sl in scene_lib.COLUMNS.items()}
@@ -84,6 +85,7 @@ class Static:
   tex_hw: tuple           # (TH, TW) of the padded texture array
   sky_bins: int
   limit_rgb: tuple        # tendon-at-limit colour, or None without tendons
+  vertex_lit: bool        # shading.vertex_lit: some plane is lit at its grid's vertices
   rays: tuple             # 5 np.float32 [P]: camera-frame ray x, y, z, t_lo, t_hi
   table: np.ndarray       # f32 [N * 18] attribute table, flattened
   textures: np.ndarray    # f32 [K * TH * TW * 3]
@@ -99,6 +101,7 @@ def make_static(sc: scene_lib.Scene, lights: scene_lib.Lights, rays_cam, t_lo, t
       sky_bins=int(sc.sky.shape[0]),
       limit_rgb=(tuple(float(c) for c in sc.tendons.limit_rgb) if sc.tendons.num_segments
                  else None),
+      vertex_lit=shading.vertex_lit(sc, lights),
       rays=tuple(np.asarray(a, np.float32) for a in (rays_cam[:, 0], rays_cam[:, 1],
                                                      rays_cam[:, 2], t_lo, t_hi)),
       table=np.asarray(scene_lib.attribute_table(sc), np.float32).reshape(-1),
@@ -161,46 +164,90 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
       texel = tex[texel_at + k] * (1.0 - blend) + col("tex_mean", k) * blend
       base[k] = jnp.where(textured, base[k] * texel, base[k])
 
+  # shading.plane_vertices: a coarse finite plane is lit at its grid cell's corners, interpolated
+  if st.vertex_lit:
+    pbase = raytrace._HEADER + obj * raytrace.STRIDE
+    ppos = [prm[pbase + k] for k in range(3)]
+    pm = [prm[pbase + 3 + k] for k in range(9)]
+    psz = [prm[pbase + 12 + k] for k in range(3)]
+    plane = ((col("type") == float(intersect.PLANE)) & (psz[0] > 0.0) & (psz[1] > 0.0)
+             & (psz[2] > 0.0))
+    cell_lo, cell_w, frac = [], [], []
+    for i in range(2):
+      half = jnp.maximum(psz[i], 1e-6)
+      cells = shading._grid_cells(half, psz[2])
+      plane = plane & (cells <= shading.VERTEX_LIT_MAX_CELLS)
+      width = 2.0 * half / cells
+      u = (p_loc.c[i] + half) / width
+      j = jnp.clip(jnp.floor(u), 0.0, cells - 1.0)
+      cell_lo.append(-half + j * width)
+      cell_w.append(width)
+      frac.append(jnp.clip(u - j, 0.0, 1.0))
+    corners, weights = [], []
+    for cx, cy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+      lx, ly = cell_lo[0] + cx * cell_w[0], cell_lo[1] + cy * cell_w[1]
+      corners.append(Vec3(*(ppos[i] + pm[3 * i] * lx + pm[3 * i + 1] * ly for i in range(3))))
+      weights.append((frac[0] if cx else 1.0 - frac[0]) * (frac[1] if cy else 1.0 - frac[1]))
+
   # shading.shade: headlight, then each model light (static loop), shadows by occlusion rays
   spec, expo, emis = col("specular"), 128.0 * col("shininess"), col("emission")
   to_eye = Vec3(*(-c for c in d.c))
-  ndl = jnp.maximum(intersect.dot3(normal, to_eye), 0.0)
-  head_spec = spec * ndl ** expo
+
+  def unit(v):
+    inv = 1.0 / jnp.maximum(jnp.sqrt(v.c[0] * v.c[0] + v.c[1] * v.c[1] + v.c[2] * v.c[2]), 1e-9)
+    return Vec3(*(c * inv for c in v.c))
+
+  def highlight(to_l, eye):   # max(n.h, 0)^expo, zero where the light is behind the surface
+    h = unit(Vec3(*(to_l.c[i] + eye.c[i] for i in range(3))))
+    ndh = jnp.maximum(intersect.dot3(normal, h), 0.0)
+    return jnp.where(intersect.dot3(normal, to_l) > 0.0, ndh ** expo, 0.0)
+
+  # the headlight shines along the camera's forward axis: its +z column, cm[2], cm[5], cm[8]
+  to_head = Vec3(zero + cm[2], zero + cm[5], zero + cm[8])
+  ndl = jnp.maximum(intersect.dot3(normal, to_head), 0.0)
+  head_spec = spec * highlight(to_head, to_eye)
   color = [base[k] * (emis + float(L.head_ambient[k]) + float(L.head_diffuse[k]) * ndl)
            + float(L.head_specular[k]) * head_spec for k in range(3)]
   for k in range(L.mode.shape[0]):
     lpos = [lgt[6 * k + i] for i in range(3)]
     ldir = [lgt[6 * k + 3 + i] for i in range(3)]
-    if L.directional[k]:
-      to_l = Vec3(*(zero - c for c in ldir))
-      dist = zero + jnp.inf
-      factor = zero + 1.0
-    else:
-      dl = [lpos[i] - point.c[i] for i in range(3)]
-      dist = jnp.sqrt(dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2])
-      inv = 1.0 / jnp.maximum(dist, 1e-9)
-      to_l = Vec3(*(c * inv for c in dl))
-      cos_a = -(to_l.c[0] * ldir[0] + to_l.c[1] * ldir[1] + to_l.c[2] * ldir[2])
-      spot = jnp.where(cos_a >= float(L.cos_cutoff[k]),
-                       jnp.maximum(cos_a, 0.0) ** float(L.exponent[k]), 0.0)
-      att = [float(a) for a in L.attenuation[k]]
-      factor = spot / (att[0] + att[1] * dist + att[2] * dist * dist)
-    ndl = jnp.maximum(intersect.dot3(normal, to_l), 0.0)
-    hx, hy, hz = (to_l.c[i] + to_eye.c[i] for i in range(3))
-    inv = 1.0 / jnp.maximum(jnp.sqrt(hx * hx + hy * hy + hz * hz), 1e-9)
-    ndh = jnp.maximum((normal.c[0] * hx + normal.c[1] * hy + normal.c[2] * hz) * inv, 0.0)
-    spec_k = spec * ndh ** expo
-    lit_on = ndl > 0.0
+
+    def intensity(pt, eye, k=k, lpos=lpos, ldir=ldir):
+      """(to_l, dist, diffuse n.l * falloff, highlight * falloff) of light k at points pt."""
+      if L.directional[k]:
+        to_l = Vec3(*(zero - c for c in ldir))
+        dist, factor = zero + jnp.inf, zero + 1.0
+      else:
+        dl = [lpos[i] - pt.c[i] for i in range(3)]
+        dist = jnp.sqrt(dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2])
+        inv = 1.0 / jnp.maximum(dist, 1e-9)
+        to_l = Vec3(*(c * inv for c in dl))
+        cos_a = -(to_l.c[0] * ldir[0] + to_l.c[1] * ldir[1] + to_l.c[2] * ldir[2])
+        spot = jnp.where(cos_a >= float(L.cos_cutoff[k]),
+                         shading.spot_power(jnp.maximum(cos_a, 0.0), L.exponent[k]), 0.0)
+        att = [float(a) for a in L.attenuation[k]]
+        factor = spot / (att[0] + att[1] * dist + att[2] * dist * dist)
+      return (to_l, dist, factor * jnp.maximum(intersect.dot3(normal, to_l), 0.0),
+              factor * highlight(to_l, eye))
+
+    to_l, dist, diff, hl = intensity(point, to_eye)
+    if st.vertex_lit and not L.directional[k]:   # a coarse plane's light: from its corners
+      v_diff, v_hl = zero, zero
+      for c_pt, w in zip(corners, weights):
+        _, _, cd, ch = intensity(c_pt, unit(Vec3(*(o.c[i] - c_pt.c[i] for i in range(3)))))
+        v_diff, v_hl = v_diff + w * cd, v_hl + w * ch
+      diff, hl = jnp.where(plane, v_diff, diff), jnp.where(plane, v_hl, hl)
+    spec_k = spec * hl
+    lit_on = zero < 1.0
     if st.shadows and L.castshadow[k]:
       origin = Vec3(*(point.c[i] + 1e-4 * normal.c[i] for i in range(3)))
       t_occ, _, _ = raytrace.nearest_loop(prm, types, origin, to_l, zero, dist,
                                           skip=(intersect.PLANE,), strict_hi=True,
                                           unroll=unroll)
-      lit_on = lit_on & jnp.logical_not(t_occ < dist)
+      lit_on = jnp.logical_not(t_occ < dist)
     for c in range(3):
-      lit = factor * (float(L.diffuse[k][c]) * base[c] * ndl + float(L.specular[k][c]) * spec_k)
+      lit = float(L.diffuse[k][c]) * base[c] * diff + float(L.specular[k][c]) * spec_k
       color[c] = color[c] + float(L.ambient[k][c]) * base[c] + jnp.where(lit_on, lit, 0.0)
-  keep = 1.0 - col("reflectance")
 
   # shading.sky for the misses
   elev = jnp.arcsin(jnp.clip(d.c[2], -1.0, 1.0))
@@ -209,7 +256,7 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
   w = x - i0.astype(jnp.float32)
   for c, out in enumerate((r_out, g_out, b_out)):
     sky_c = sky_ref[i0 * 3 + c] * (1.0 - w) + sky_ref[i0 * 3 + 3 + c] * w
-    out[...] = jnp.where(hit, color[c] * keep, sky_c)
+    out[...] = jnp.where(hit, color[c], sky_c)
   s_out[...] = jnp.where(hit, col("seg_id").astype(jnp.int32), -1)
 
 

@@ -190,6 +190,7 @@ _ALL_FEATURES = """
     <light name="spot" pos="0 -1 3" dir="0 .3 -1" castshadow="true" cutoff="50" exponent="2"
            attenuation="1 .1 0"/>
     <geom type="plane" size="2 2 .1" material="grid"/>
+    <geom type="plane" size="1 .6 10" pos="0 1.2 .6" euler="90 0 0" rgba=".6 .6 .6 1"/>
     <camera name="cam" pos="0 -2.2 1.4" xyaxes="1 0 0 0 .55 1"/>
     <site name="anchor" pos="0 0 1.3" size=".03"/>
     <body pos="0 0 .6">

@@ -114,6 +114,44 @@ def test_background_is_minus_one_and_sphere_silhouette_is_exact():
   assert (rgb[want][:, 0] > rgb[want][:, 1]).all(), "a red ball should look red"
 
 
+SPOT_XML = """
+<mujoco>
+  <visual><headlight ambient="0 0 0" diffuse="{head} {head} {head}" specular="0 0 0"/></visual>
+  <worldbody>
+    <light pos="0 0 1" dir="0 0 -1" cutoff="45" exponent="10" diffuse="1 1 1"/>
+    <geom name="floor" type="plane" size="{half} {half} {grid}" rgba=".5 .5 .5 1"/>
+    <camera name="down" pos="0 0 0.75" xyaxes="1 0 0 0 1 0" fovy="30"/>
+    <body pos="5 5 1"><joint type="slide"/><geom type="sphere" size=".01"/></body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def _spot_floor(half, grid, head=0.0, size=16):
+  m = mujoco.MjModel.from_xml_string(SPOT_XML.format(half=half, grid=grid, head=head))
+  renderer = render.make_renderer(m, camera=0, height=size, width=size)
+  mx = mjx.put_model(m, impl="jax")
+  out = jax.jit(lambda d: renderer.render(render.pose(mx, d)))(mjx.make_data(mx))
+  assert (np.asarray(out["segmentation"]) == 0).all()        # the view holds only the floor
+  return np.asarray(out["rgb"], float)[..., 0]
+
+
+def test_planes_are_lit_per_vertex_on_their_grid():
+  """MuJoCo lights a plane at its `size[2]` grid's vertices (reacher's floor, one cell): under a
+  spot light its four corners get the same light, so the floor is flat; a fine grid follows the
+  spot's falloff (brighter under the light). The headlight shines along the camera's axis: a
+  floor facing the camera gets the same n.l everywhere."""
+  one_cell = _spot_floor(half=0.3, grid=10.0)
+  assert one_cell.max() - one_cell.min() <= 1.0, (one_cell.min(), one_cell.max())
+  # the corners' light: 0.5 grey x spot cos^10 x n.l at (0.3, 0.3) from 1 m, in 0-255
+  cos = 1.0 / np.sqrt(1.0 + 2 * 0.3 ** 2)
+  assert abs(one_cell.mean() - 255 * 0.5 * cos ** 10 * cos) <= 1.5, one_cell.mean()
+  fine = _spot_floor(half=0.3, grid=0.01)
+  assert fine[8, 8] - fine[0, 0] >= 10.0, (fine[8, 8], fine[0, 0])
+  head = _spot_floor(half=0.3, grid=10.0, head=0.5) - one_cell
+  assert head.max() - head.min() <= 1.0 and abs(head.mean() - 255 * 0.5 * 0.5) <= 1.0, head.mean()
+
+
 def test_bad_input_errors():
   m = mujoco.MjModel.from_xml_string(BALL_XML)
   with pytest.raises(ValueError, match="camera 5 out of range"):

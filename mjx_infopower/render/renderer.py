@@ -388,6 +388,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     from kernels import raytrace, render_fused  # pylint: disable=g-import-not-at-top
     fused = render_fused.make_static(sc, lights, rays_cam, t_lo, t_hi, shadows=shadows,
                                      pixel_angle=pixel_angle)
+  vertex_lit = shading.vertex_lit(sc, lights)   # static: any plane lit per vertex
 
   def frame(color, seg):
     """Colours [P, 3] in [0, 1] (clipped) and labels [P] as the renderer's output images."""
@@ -467,8 +468,12 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
       return occluded_culled(sc, tiles, pos, mat, size, origins, to_light, max_t, relevant,
                              fusion_barriers)
 
-    color = shading.shade(lights, data, attr, base, normal, point, dirs,
-                          shadow if shadows else None)
+    vertices = None
+    if vertex_lit:
+      vertices = shading.plane_vertices(p_loc, pos_sel, mat_sel, size_sel,
+                                        attr["type"][:, 0].astype(jnp.int32) == intersect.PLANE)
+    color = shading.shade(lights, data, attr, base, normal, point, dirs, cam_pos, cam_mat[:, 2],
+                          shadow if shadows else None, vertices)
     color = jnp.where(hit[:, None], color, shading.sky(sc, dirs))
     return frame(color, jnp.where(hit, attr["seg_id"][:, 0].astype(jnp.int32), -1))
 
