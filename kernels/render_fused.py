@@ -175,7 +175,7 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
     cell_lo, cell_w, frac = [], [], []
     for i in range(2):
       half = jnp.maximum(psz[i], 1e-6)
-      cells = shading._grid_cells(half, psz[2])
+      cells = shading.grid_cells(half, psz[2])
       plane = plane & (cells <= shading.VERTEX_LIT_MAX_CELLS)
       width = 2.0 * half / cells
       u = (p_loc.c[i] + half) / width

@@ -96,7 +96,7 @@ def spot_power(cos_a, exponent):
 VERTEX_LIT_MAX_CELLS = 8
 
 
-def _grid_cells(half, spacing):
+def grid_cells(half, spacing):
   """Cells per side of a plane's rendering grid (half-size, spacing; arrays or floats)."""
   return jnp.maximum(jnp.ceil(2.0 * half / jnp.maximum(spacing, 1e-6)), 1.0)
 
@@ -124,7 +124,7 @@ def plane_vertices(p_local, pos, mat, size, is_plane):
   lo, frac = [], []
   for i in range(2):
     half = jnp.maximum(size[:, i], 1e-6)
-    cells = _grid_cells(half, size[:, 2])
+    cells = grid_cells(half, size[:, 2])
     lit = lit & (cells <= VERTEX_LIT_MAX_CELLS)
     width = 2.0 * half / cells
     u = (p_local[:, i] + half) / width
