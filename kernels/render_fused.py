@@ -238,16 +238,18 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
         v_diff, v_hl = v_diff + w * cd, v_hl + w * ch
       diff, hl = jnp.where(plane, v_diff, diff), jnp.where(plane, v_hl, hl)
     spec_k = spec * hl
-    lit_on = zero < 1.0
+    shadowed = None
     if st.shadows and L.castshadow[k]:
       origin = Vec3(*(point.c[i] + 1e-4 * normal.c[i] for i in range(3)))
       t_occ, _, _ = raytrace.nearest_loop(prm, types, origin, to_l, zero, dist,
                                           skip=(intersect.PLANE,), strict_hi=True,
                                           unroll=unroll)
-      lit_on = jnp.logical_not(t_occ < dist)
+      shadowed = t_occ < dist
     for c in range(3):
       lit = float(L.diffuse[k][c]) * base[c] * diff + float(L.specular[k][c]) * spec_k
-      color[c] = color[c] + float(L.ambient[k][c]) * base[c] + jnp.where(lit_on, lit, 0.0)
+      if shadowed is not None:
+        lit = jnp.where(shadowed, 0.0, lit)
+      color[c] = color[c] + float(L.ambient[k][c]) * base[c] + lit
 
   # shading.sky for the misses
   elev = jnp.arcsin(jnp.clip(d.c[2], -1.0, 1.0))

@@ -6,10 +6,10 @@ plus the headlight (a directional light along the camera's forward axis, the sam
 every pixel) and emission. Lighting is per pixel, except on coarse finite planes under a spot
 light: MuJoCo lights planes per vertex (Gouraud) on their `size[2]` grid, so there the light is
 interpolated from the pixel's grid cell corners (reacher's one-cell floor is where this shows;
-see VERTEX_LIT_MAX_CELLS for why finer grids stay per pixel). A
-reflective surface (DMC's floor, reflectance .2) is drawn at full strength: MuJoCo blends the
-mirrored scene over it, and we do not draw the mirrored bodies. Shadows: one occlusion ray per
-shadow-casting light (cost: one more pixels x objects pass per light), per pixel.
+see VERTEX_LIT_MAX_CELLS for why finer grids stay per pixel). A reflective surface (DMC's
+floor, reflectance .2) is drawn at full strength: MuJoCo blends the mirrored scene over it, and
+we do not draw the mirrored bodies. Shadows: one occlusion ray per shadow-casting light (cost:
+one more pixels x objects pass per light), per pixel.
 """
 
 import jax
@@ -89,8 +89,9 @@ def spot_power(cos_a, exponent):
   return cos_a ** int(e) if e.is_integer() and 0 <= e <= 128 else cos_a ** e
 
 
-# Planes whose rendering grid has at most this many cells per side are lit per vertex, as
-# MuJoCo lights them (reacher's, finger's and ball_in_cup's floors: one cell). Finer grids (every
+# Planes whose rendering grid has at most this many cells per side are lit per vertex under spot
+# lights, as MuJoCo lights them (reacher's one-cell floor; finger's and ball_in_cup's are one cell
+# too, but their only light is directional, the same at every vertex). Finer grids (every
 # other task's floor: 40-2,500 cells of 0.2-0.5 m) are lit per pixel, which per-vertex lighting on
 # them approaches (their floors moved by <= 0.1 of 255 with it, docs/PERF_NOTES.md) at no cost.
 VERTEX_LIT_MAX_CELLS = 8
@@ -106,7 +107,7 @@ def vertex_lit(sc: scene_lib.Scene, lights: scene_lib.Lights) -> bool:
   that is not directional, the only kind whose light varies over a plane)?"""
   size = np.asarray(sc.size, np.float64)
   planes = (np.asarray(sc.type) == intersect.PLANE) & (size[:, :3] > 0).all(axis=1)
-  cells = np.ceil(2.0 * size[:, :2] / np.maximum(size[:, 2:3], 1e-6))
+  cells = np.asarray(grid_cells(size[:, :2], size[:, 2:3]))
   coarse = planes & (cells <= VERTEX_LIT_MAX_CELLS).all(axis=1)
   return bool(coarse.any()) and not bool(np.all(lights.directional))
 
