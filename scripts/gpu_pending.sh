@@ -36,9 +36,11 @@ case "${1:-1}" in
 1)
   # cartpole composited with the whole-frame kernel (target >= 1M frames/s; estimate ~1.4M: the
   # fifth session's XLA renderer did 439,605 composited, the kernel was 1.8x it on walker)
+  # then the kernels' GPU tests (the default GPU renderer's correctness after the twentieth
+  # session's shading change) before the remaining rows
   cartpole_8192 130
-  timeout 150 $B --tasks cheetah-run --batch-sizes 8192 --out "$OUT/env_cheetah_8192.json"
   kernel_tests 120
+  timeout 150 $B --tasks cheetah-run --batch-sizes 8192 --out "$OUT/env_cheetah_8192.json"
   timeout 170 $B --tasks cartpole-balance_sparse,walker-walk --batch-sizes 1,64,1024 --out "$OUT/env_small.json"
   ;;
 2)
