@@ -174,15 +174,11 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
              & (psz[2] > 0.0))
     cell_lo, cell_w, frac = [], [], []
     for i in range(2):
-      half = jnp.maximum(psz[i], 1e-6)
-      cells = shading.grid_cells(half, psz[2])
+      cells, low, width, f = shading.grid_cell(p_loc.c[i], psz[i], psz[2])
       plane = plane & (cells <= shading.VERTEX_LIT_MAX_CELLS)
-      width = 2.0 * half / cells
-      u = (p_loc.c[i] + half) / width
-      j = jnp.clip(jnp.floor(u), 0.0, cells - 1.0)
-      cell_lo.append(-half + j * width)
+      cell_lo.append(low)
       cell_w.append(width)
-      frac.append(jnp.clip(u - j, 0.0, 1.0))
+      frac.append(f)
     corners, weights = [], []
     for cx, cy in ((0, 0), (1, 0), (0, 1), (1, 1)):
       lx, ly = cell_lo[0] + cx * cell_w[0], cell_lo[1] + cy * cell_w[1]

@@ -102,6 +102,18 @@ def grid_cells(half, spacing):
   return jnp.maximum(jnp.ceil(2.0 * half / jnp.maximum(spacing, 1e-6)), 1.0)
 
 
+def grid_cell(coord, half, spacing):
+  """The grid cell of a plane-local coordinate along one axis of a plane's rendering grid:
+  (cells per side, the cell's low edge, its width, the coordinate's fraction across it in [0, 1]).
+  Elementwise jnp, so the fused kernel uses it on its per-pixel values too."""
+  half = jnp.maximum(half, 1e-6)
+  cells = grid_cells(half, spacing)
+  width = 2.0 * half / cells
+  u = (coord + half) / width
+  j = jnp.clip(jnp.floor(u), 0.0, cells - 1.0)
+  return cells, -half + j * width, width, jnp.clip(u - j, 0.0, 1.0)
+
+
 def vertex_lit(sc: scene_lib.Scene, lights: scene_lib.Lights) -> bool:
   """Static: does any plane of the scene get per-vertex light (a coarse finite plane, and a light
   that is not directional, the only kind whose light varies over a plane)?"""
@@ -124,14 +136,10 @@ def plane_vertices(p_local, pos, mat, size, is_plane):
   lit = is_plane & (size[:, 0] > 0) & (size[:, 1] > 0) & (size[:, 2] > 0)
   lo, frac = [], []
   for i in range(2):
-    half = jnp.maximum(size[:, i], 1e-6)
-    cells = grid_cells(half, size[:, 2])
+    cells, low, width, f = grid_cell(p_local[:, i], size[:, i], size[:, 2])
     lit = lit & (cells <= VERTEX_LIT_MAX_CELLS)
-    width = 2.0 * half / cells
-    u = (p_local[:, i] + half) / width
-    j = jnp.clip(jnp.floor(u), 0.0, cells - 1.0)
-    lo.append((-half + j * width, width))
-    frac.append(jnp.clip(u - j, 0.0, 1.0))
+    lo.append((low, width))
+    frac.append(f)
   corners, weights = [], []
   for cx, cy in ((0, 0), (1, 0), (0, 1), (1, 1)):
     local = jnp.stack([lo[0][0] + cx * lo[0][1], lo[1][0] + cy * lo[1][1],
