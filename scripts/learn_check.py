@@ -10,6 +10,16 @@ real one (agents.make) at small sizes, trained by the real program (train.progra
   python scripts/learn_check.py --variant infopower-nwj --seeds 0,1,2 --set lambda_max=10
 
 prints the eval return (4 deterministic episodes) every 5 iterations per seed, and a final table.
+
+`--env cartpole-balance` (or another cartpole task) keeps the real MJX cartpole physics, reward,
+action repeat 2 and initial states, but replaces the pixels with a 16x16 *state image*
+(CartpoleStateImage: cart position, sin of the pole angle, and both velocities as bright columns
+in four bands of rows, the pole's upright flag in the green channel). It separates the RL half of
+the pipeline (replay, RSSM dynamics, imagination, actor-critic) from learning a representation of
+real frames: 250-agent-step episodes (return at most 500), 50 updates (B=16, T=32) per
+iteration, eval (2 episodes) every 3 iterations; ~22 s per iteration on 2 CPU cores.
+
+  python scripts/learn_check.py --env cartpole-balance --variant dreamer --iters 40
 """
 
 from __future__ import annotations
@@ -31,24 +41,75 @@ from tests.test_train_fakes import FakeEnv  # noqa: E402
 
 SMALL = dict(encoder_channels=(16, 32), deter=32, stoch=8, rssm_hidden=32, units=64, layers=2,
              critic_dim=8, horizon=10)
+# --env cartpole-*: a little larger (cartpole's dynamics are richer), Dreamer's horizon 15
+CARTPOLE_SMALL = dict(encoder_channels=(16, 32), deter=64, stoch=16, rssm_hidden=64, units=100,
+                      layers=2, critic_dim=32)
 
 
-def run(variant: str, seed: int, iters: int, overrides: dict, log=print) -> list[float]:
-  """Eval returns after every 5th iteration (and the last) of one seed."""
-  cfg = config.load("debug", image_size=16, env_steps=10**6, episode_steps=0, prefill_episodes=5,
-                    updates_per_iter=25, batch_size=16, seq_len=16, eval_every=10**6,
-                    sim_points=5, seeds=1, eval_episodes=4, seed=seed)
-  env = FakeEnv(image_size=16, episode_length=50, action_size=1)
-  agent = agents.make(variant, obs_shape=(16, 16, 3), action_size=1, **{**SMALL, **overrides})
-  init_fn, iteration_fn, eval_fn = program.make_train(
-      cfg, env, FakeEnv(image_size=16, episode_length=50, action_size=1), agent)
+class CartpoleStateImage:
+  """A cartpole task of envs.make (real physics, reward and resets) whose observation is a 16x16
+  uint8 image of its state: four bands of 4 rows, each a bright column at (tanh(x) + 1) / 2 of
+  the width for x = cart position / 1, sin(pole angle) / 0.5, cart velocity / 2 and pole angular
+  velocity / 4; the green channel is dark where the pole points down (cos(angle) <= 0)."""
+  SIZE = 16
+
+  def __init__(self, task: str):
+    from mjx_infopower import envs  # the MJX import is slow; only this mode needs it
+    if not task.startswith("cartpole-"):
+      raise ValueError(f"--env {task!r}: the state image is defined for cartpole tasks only")
+    self.inner = envs.make(task, image_size=self.SIZE, action_repeat=2)
+    self.episode_length, self.action_size = self.inner.episode_length, self.inner.action_size
+    self.mj_model, self.camera = self.inner.mj_model, self.inner.camera
+
+  def _image(self, state):
+    import jax.numpy as jnp
+    q, v = state.info["qpos"], state.info["qvel"]
+    vals = jnp.stack([q[0] / 1.0, jnp.sin(q[1]) / 0.5, v[0] / 2.0, v[1] / 4.0])
+    pos = (jnp.tanh(vals) + 1) / 2 * (self.SIZE - 1)
+    cols = jnp.arange(self.SIZE)
+    bands = jnp.clip(255 - 90 * jnp.abs(cols[None, :] - pos[:, None]), 0, 255)   # [4, S]
+    img = jnp.repeat(bands, self.SIZE // 4, axis=0)                               # [S, S]
+    return jnp.stack([img, img * (jnp.cos(q[1]) > 0), img], -1).astype(jnp.uint8)
+
+  def reset(self, rng, level=None):
+    s = self.inner.reset(rng, level=level)
+    return s.replace(obs=self._image(s))
+
+  def step(self, state, action):
+    s = self.inner.step(state, action)
+    return s.replace(obs=self._image(s))
+
+  def render(self, state):
+    import jax.numpy as jnp
+    return {"rgb": state.obs, "segmentation": jnp.zeros(state.obs.shape[:2], jnp.int32)}
+
+
+def run(variant: str, seed: int, iters: int, overrides: dict, log=print,
+        env_name: str = "point-mass") -> list[float]:
+  """Eval returns after every 5th (cartpole: 3rd) iteration (and the last) of one seed."""
+  if env_name == "point-mass":
+    cfg = config.load("debug", image_size=16, env_steps=10**6, episode_steps=0, prefill_episodes=5,
+                      updates_per_iter=25, batch_size=16, seq_len=16, eval_every=10**6,
+                      sim_points=5, seeds=1, eval_episodes=4, seed=seed)
+    env = eval_env = FakeEnv(image_size=16, episode_length=50, action_size=1)
+    small, every = SMALL, 5
+  else:
+    # env_steps only sizes the replay (30k frames, more than 40 iterations write)
+    cfg = config.load("debug", image_size=16, env_steps=60_000, episode_steps=250,
+                      prefill_episodes=5, updates_per_iter=50, batch_size=16, seq_len=32,
+                      eval_every=10**7, sim_points=5, seeds=1, eval_episodes=2, seed=seed)
+    env = eval_env = CartpoleStateImage(env_name)
+    small, every = CARTPOLE_SMALL, 3
+  agent = agents.make(variant, obs_shape=(16, 16, 3), action_size=env.action_size,
+                      **{**small, **overrides})
+  init_fn, iteration_fn, eval_fn = program.make_train(cfg, env, eval_env, agent)
   hp = jax.tree.map(lambda x: x[0], program.per_seed_hparams(cfg))
   state = jax.jit(init_fn)(program.seed_keys(cfg)[0], hp)
   it, ev = jax.jit(iteration_fn), jax.jit(eval_fn)
   out, t0 = [], time.time()
   for i in range(iters):
     state, m = it(state)
-    if i % 5 == 4 or i == iters - 1:
+    if i % every == every - 1 or i == iters - 1:
       out.append(float(ev(state)["eval/return"]))
       log(f"  {variant} seed {seed} iter {i + 1}: eval {out[-1]:.1f}  train {float(m['train/return']):.1f}"
           f"  lambda {float(m['dual/lambda']):.2f}  I(O;Z) {float(m.get('mi/obs', float('nan'))):.2f}  KL {float(m['loss/kl']):.2f}  imagined return {float(m['behavior/return']):.2f}"
@@ -59,6 +120,8 @@ def run(variant: str, seed: int, iters: int, overrides: dict, log=print) -> list
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--variant", default="infopower-nwj")
+  p.add_argument("--env", default="point-mass",
+                 help="point-mass (the test fake) or a cartpole task with a state image")
   p.add_argument("--seeds", default="0")
   p.add_argument("--iters", type=int, default=30)
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -68,15 +131,16 @@ def main(argv=None):
   a = p.parse_args(argv)
   outputs.check_new(p, a, a.out)
   overrides = cli.parse_overrides(a.set)
-  rows = {int(s): run(a.variant, int(s), a.iters, overrides) for s in a.seeds.split(",")}
+  rows = {int(s): run(a.variant, int(s), a.iters, overrides, env_name=a.env)
+          for s in a.seeds.split(",")}
   last = [r[-1] for r in rows.values()]
-  print(f"\n| variant | overrides | seeds | eval return at iteration {a.iters} | mean |")
-  print("|---|---|---|---|---|")
-  print(f"| {a.variant} | {overrides or '-'} | {a.seeds} | {', '.join(f'{x:.1f}' for x in last)} "
+  print(f"\n| env | variant | overrides | seeds | eval return at iteration {a.iters} | mean |")
+  print("|---|---|---|---|---|---|")
+  print(f"| {a.env} | {a.variant} | {overrides or '-'} | {a.seeds} | {', '.join(f'{x:.1f}' for x in last)} "
         f"| {np.mean(last):.1f} |")
   if a.out:
     with open(a.out, "w") as f:
-      json.dump({"variant": a.variant, "overrides": overrides, "iters": a.iters,
+      json.dump({"env": a.env, "variant": a.variant, "overrides": overrides, "iters": a.iters,
                  "evals": {str(k): v for k, v in rows.items()}}, f, indent=1)
 
 
