@@ -17,7 +17,7 @@ action repeat 2 and initial states, but replaces the pixels with a 16x16 *state 
 in four bands of rows, the pole's upright flag in the green channel). It separates the RL half of
 the pipeline (replay, RSSM dynamics, imagination, actor-critic) from learning a representation of
 real frames: 250-agent-step episodes (return at most 500), 50 updates (B=16, T=32) per
-iteration, eval (2 episodes) every 3 iterations; ~22 s per iteration on 2 CPU cores.
+iteration, eval (2 episodes) every 3 iterations; ~20 s per iteration on 2 CPU cores.
 
   python scripts/learn_check.py --env cartpole-balance --variant dreamer --iters 40
 """
@@ -31,6 +31,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -62,7 +63,6 @@ class CartpoleStateImage:
     self.mj_model, self.camera = self.inner.mj_model, self.inner.camera
 
   def _image(self, state):
-    import jax.numpy as jnp
     q, v = state.info["qpos"], state.info["qvel"]
     vals = jnp.stack([q[0] / 1.0, jnp.sin(q[1]) / 0.5, v[0] / 2.0, v[1] / 4.0])
     pos = (jnp.tanh(vals) + 1) / 2 * (self.SIZE - 1)
@@ -80,7 +80,6 @@ class CartpoleStateImage:
     return s.replace(obs=self._image(s))
 
   def render(self, state):
-    import jax.numpy as jnp
     return {"rgb": state.obs, "segmentation": jnp.zeros(state.obs.shape[:2], jnp.int32)}
 
 
@@ -94,8 +93,7 @@ def run(variant: str, seed: int, iters: int, overrides: dict, log=print,
     env = eval_env = FakeEnv(image_size=16, episode_length=50, action_size=1)
     small, every = SMALL, 5
   else:
-    # env_steps only sizes the replay (30k frames, more than 40 iterations write)
-    cfg = config.load("debug", image_size=16, env_steps=60_000, episode_steps=250,
+    cfg = config.load("debug", image_size=16, replay_capacity=30_000, episode_steps=250,
                       prefill_episodes=5, updates_per_iter=50, batch_size=16, seq_len=32,
                       eval_every=10**7, sim_points=5, seeds=1, eval_episodes=2, seed=seed)
     env = eval_env = CartpoleStateImage(env_name)
