@@ -14,8 +14,9 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
 B="python3 scripts/bench_env.py --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused --shadows 1"
 # steps shared by several parts (argument: the step's time limit in s)
-cartpole_8192() { timeout "$1" $B --tasks cartpole-balance_sparse --batch-sizes 8192 --out "$OUT/env_cartpole_8192.json"; }
-kernel_tests() { JAX_PLATFORMS=cuda timeout "$1" python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider --tb=line; }  # conftest defaults to cpu
+# the 7 kernel tests the twenty-fifth session's 120 s step did not reach (conftest defaults to cpu)
+kernel_tests_rest() { JAX_PLATFORMS=cuda timeout "$1" python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider \
+  --tb=line -k "fused_renderer or fused_lowers or auto_impl or fused_env_step"; }
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }
 update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
@@ -34,14 +35,14 @@ cmdbuf_s1() { local BA="python3 scripts/bench_agent.py --variants infopower-nwj 
     --out "$OUT/agent_s1_cmdbuf_while.json"; }
 case "${1:-1}" in
 1)
-  # cartpole composited with the whole-frame kernel (target >= 1M frames/s; estimate ~1.4M: the
-  # fifth session's XLA renderer did 439,605 composited, the kernel was 1.8x it on walker)
-  # then the kernels' GPU tests (the default GPU renderer's correctness after the twentieth
-  # session's shading change) before the remaining rows
-  cartpole_8192 130
-  kernel_tests 120
-  timeout 150 $B --tasks cheetah-run --batch-sizes 8192 --out "$OUT/env_cheetah_8192.json"
-  timeout 170 $B --tasks cartpole-balance_sparse,walker-walk --batch-sizes 1,64,1024 --out "$OUT/env_small.json"
+  # What the twenty-fifth session's part 1 left (it measured cartpole at 8192: 2,471,881 composited,
+  # target met; 9 of the 16 kernel tests passed before their 120 s limit): the other 7 kernel tests
+  # (the fused-vs-XLA frame comparisons after the shading change among them), cheetah's composited
+  # row at 8192 (cut at 150 s after physics and render), then the small-batch rows it did not reach
+  kernel_tests_rest 180
+  timeout 180 $B --tasks cheetah-run --batch-sizes 8192 --modes composite --out "$OUT/env_cheetah_8192.json"
+  timeout 150 $B --tasks walker-walk --batch-sizes 1,64,1024 --out "$OUT/env_walker_small.json"
+  timeout 60 $B --tasks cartpole-balance_sparse --batch-sizes 64,1024 --modes composite --out "$OUT/env_cartpole_small.json"
   ;;
 2)
   # quadruped (our port; contacts pruned): its GPU compile was never timed, so it goes first with a long limit
@@ -74,14 +75,13 @@ case "${1:-1}" in
     --out "$OUT/train_bf16_u5.json"
   ;;
 5)
-  # One call only (a session whose device time allows one): the issue 2 target still unmeasured,
-  # the issue 3 levers to decide on (patches vs seedloop at 8 seeds; CUDA graphs at one seed),
-  # then the kernels' GPU tests
-  # (in order of value, so a call cut short keeps the first ones)
-  cartpole_8192 130
+  # One call only (a session whose device time allows one): the issue 3 levers to decide on
+  # (patches vs seedloop at 8 seeds; CUDA graphs at one seed), then the kernels' GPU tests
+  # (in order of value, so a call cut short keeps the first ones; cartpole at 8192 was measured in
+  # the twenty-fifth session)
   update_s8 190
   cmdbuf_s1 120
-  kernel_tests 60
+  kernel_tests_rest 150
   ;;
 6)
   # the rest of 3 after 5: the graphs with bf16 + unroll 5 at one seed and at 8 seeds, the encoder
