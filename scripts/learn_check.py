@@ -57,7 +57,8 @@ class CartpoleStateImage:
   def __init__(self, task: str):
     from mjx_infopower import envs  # the MJX import is slow; only this mode needs it
     if not task.startswith("cartpole-"):
-      raise ValueError(f"--env {task!r}: the state image is defined for cartpole tasks only")
+      raise ValueError(f"--env {task!r}: expected point-mass or a cartpole task such as "
+                       "cartpole-balance (the state image is defined for cartpole only)")
     self.inner = envs.make(task, image_size=self.SIZE, action_repeat=2)
     self.episode_length, self.action_size = self.inner.episode_length, self.inner.action_size
     self.mj_model, self.camera = self.inner.mj_model, self.inner.camera
