@@ -4,6 +4,11 @@ pairwise (segmentation mismatch, fraction of RGB values off by more than 1, larg
 
     python scripts/check_render_impls.py --task walker-walk --frames 4 [--shadows 0]
 
+`--task all-features` takes tests/test_kernels.py's model of every feature (camera 0). Each impl's
+lowering and compile are timed and printed as they finish (flushed), so a call cut by its time
+limit still says which compile was slow: in the twenty-sixth session the kernel test on that model
+did not finish in ~220 s on an H100.
+
 Written after the sixth session's H100 call: there the whole-frame kernel matched the GPU's XLA
 renderer's segmentation exactly but 0.24% of RGB values differed by more than 1 (the CPU test
 allows 0.1%). Candidates: Triton's approximate f32 division in the kernel, or TF32 in the XLA
@@ -14,6 +19,7 @@ import argparse
 import json
 import os
 import sys
+import time
 
 import jax
 import numpy as np
@@ -36,16 +42,30 @@ def main():
   outputs.add_overwrite_flag(p)
   args = p.parse_args()
   outputs.check_new(p, args, args.out)
-  m = reference.load_model(args.task)
-  camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
+  if args.task == "all-features":
+    import mujoco  # pylint: disable=g-import-not-at-top
+    from tests.test_kernels import _ALL_FEATURES  # pylint: disable=g-import-not-at-top
+    m, camera = mujoco.MjModel.from_xml_string(_ALL_FEATURES), 0
+  else:
+    m = reference.load_model(args.task)
+    camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
   template, fields = posed_batch(m, args.frames, seed=11)
   cpu = jax.devices("cpu")[0]
   accel = jax.devices()[0]
-  frames = {}
+  frames, times = {}, {}
   for impl in args.impls.split(","):
     r = render.make_renderer(m, camera=camera, impl=impl, cull=False, shadows=bool(args.shadows))
     fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
-    frames[f"{impl}@{accel.platform}"] = jax.device_get(fn(fields))
+    t0 = time.perf_counter()
+    lowered = fn.lower(fields)
+    t1 = time.perf_counter()
+    print(f"{impl}@{accel.platform}: lowered in {t1 - t0:.1f} s", flush=True)
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    print(f"{impl}@{accel.platform}: compiled in {t2 - t1:.1f} s", flush=True)
+    frames[f"{impl}@{accel.platform}"] = jax.device_get(compiled(fields))
+    times[f"{impl}@{accel.platform}"] = {"lower_s": t1 - t0, "compile_s": t2 - t1,
+                                         "run_s": time.perf_counter() - t2}
     if impl == "xla" and accel.platform != "cpu":   # the same without TF32 in its matmuls
       with jax.default_matmul_precision("float32"):
         fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
@@ -73,7 +93,8 @@ def main():
             f"{row['rgb_mean']:>9.4f}")
   if args.out:
     with open(args.out, "w") as f:
-      json.dump({"task": args.task, "device": accel.device_kind, "rows": rows}, f, indent=1)
+      json.dump({"task": args.task, "device": accel.device_kind, "times": times, "rows": rows}, f,
+                indent=1)
 
 
 if __name__ == "__main__":

@@ -14,9 +14,21 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
 B="python3 scripts/bench_env.py --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused --shadows 1"
 # steps shared by several parts (argument: the step's time limit in s)
-# the 7 kernel tests the twenty-fifth session's 120 s step did not reach (conftest defaults to cpu)
-kernel_tests_rest() { JAX_PLATFORMS=cuda timeout "$1" python3 -m pytest -q tests/test_kernels.py -p no:cacheprovider \
-  --tb=line -k "fused_renderer or fused_lowers or auto_impl or fused_env_step"; }
+# The 7 kernel tests no GPU call has finished (conftest defaults to cpu), each group under its own
+# limit, unbuffered (the twenty-sixth session's `pytest -q` under `timeout` printed nothing: its
+# output sat in a pipe buffer when killed): the lowering checks, the walker frames, then the
+# all-features model, whose test did not finish in ~220 s on an H100 - first timed apart by
+# check_render_impls.py (each impl's lowering and compile printed as they end) to see which side
+# is slow. Argument: the limit of the last (all-features) step.
+kernel_tests_rest() { local KT="env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout"
+  $KT 60 python3 -m pytest -v tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 \
+    -k "fused_lowers or auto_impl or fused_env_step"
+  $KT 120 python3 -m pytest -v tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 \
+    -k "fused_renderer_matches_xla_walker"
+  $KT "$1" python3 scripts/check_render_impls.py --task all-features --frames 2 --impls xla,fused \
+    --out "$OUT/check_all_features.json"
+  $KT "$1" python3 -m pytest -v tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 \
+    -k "fused_renderer_matches_xla_every_feature"; }
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }
 update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
@@ -35,14 +47,13 @@ cmdbuf_s1() { local BA="python3 scripts/bench_agent.py --variants infopower-nwj 
     --out "$OUT/agent_s1_cmdbuf_while.json"; }
 case "${1:-1}" in
 1)
-  # What the twenty-fifth session's part 1 left (it measured cartpole at 8192: 2,471,881 composited,
-  # target met; 9 of the 16 kernel tests passed before their 120 s limit): the other 7 kernel tests
-  # (the fused-vs-XLA frame comparisons after the shading change among them), cheetah's composited
-  # row at 8192 (cut at 150 s after physics and render), then the small-batch rows it did not reach
-  kernel_tests_rest 180
-  timeout 180 $B --tasks cheetah-run --batch-sizes 8192 --modes composite --out "$OUT/env_cheetah_8192.json"
-  timeout 150 $B --tasks walker-walk --batch-sizes 1,64,1024 --out "$OUT/env_walker_small.json"
-  timeout 60 $B --tasks cartpole-balance_sparse --batch-sizes 64,1024 --modes composite --out "$OUT/env_cartpole_small.json"
+  # What the twenty-fifth and twenty-sixth sessions' part 1 left (measured: cartpole at 8192,
+  # 2,471,881 composited, target met; cheetah composited at 8192; walker physics at 1/64/1024;
+  # cartpole composited at 64): the 7 kernel tests, walker + render and + composite at 1/64/1024,
+  # cartpole composited at 1024
+  kernel_tests_rest 90   # 60 + 120 + 90 + 90 s
+  timeout 150 $B --tasks walker-walk --batch-sizes 1,64,1024 --modes render,composite --out "$OUT/env_walker_small.json"
+  timeout 40 $B --tasks cartpole-balance_sparse --batch-sizes 1024 --modes composite --out "$OUT/env_cartpole_1024.json"
   ;;
 2)
   # quadruped (our port; contacts pruned): its GPU compile was never timed, so it goes first with a long limit
@@ -76,12 +87,12 @@ case "${1:-1}" in
   ;;
 5)
   # One call only (a session whose device time allows one): the issue 3 levers to decide on
-  # (patches vs seedloop at 8 seeds; CUDA graphs at one seed), then the kernels' GPU tests
-  # (in order of value, so a call cut short keeps the first ones; cartpole at 8192 was measured in
-  # the twenty-fifth session)
+  # (patches vs seedloop at 8 seeds; CUDA graphs at one seed), in order of value, so a call cut
+  # short keeps the first; then the kernels' lowering checks (their GPU frame tests are part 1's)
   update_s8 190
   cmdbuf_s1 120
-  kernel_tests_rest 150
+  env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout 60 python3 -m pytest -v tests/test_kernels.py \
+    -p no:cacheprovider --tb=short -k "fused_lowers or auto_impl or fused_env_step"
   ;;
 6)
   # the rest of 3 after 5: the graphs with bf16 + unroll 5 at one seed and at 8 seeds, the encoder
