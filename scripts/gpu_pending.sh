@@ -19,16 +19,16 @@ B="python3 scripts/bench_env.py --dm-control-steps 0 --warp-steps 0 --distractor
 # output sat in a pipe buffer when killed): the lowering checks, the walker frames, then the
 # all-features model, whose test did not finish in ~220 s on an H100 - first timed apart by
 # check_render_impls.py (each impl's lowering and compile printed as they end) to see which side
-# is slow. Argument: the limit of the last (all-features) step.
-kernel_tests_rest() { local KT="env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout"
-  $KT 60 python3 -m pytest -v tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 \
-    -k "fused_lowers or auto_impl or fused_env_step"
-  $KT 120 python3 -m pytest -v tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 \
-    -k "fused_renderer_matches_xla_walker"
-  $KT "$1" python3 scripts/check_render_impls.py --task all-features --frames 2 --impls xla,fused \
-    --out "$OUT/check_all_features.json"
-  $KT "$1" python3 -m pytest -v tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 \
-    -k "fused_renderer_matches_xla_every_feature"; }
+# is slow. kernel_tests LIMIT K: the tests matching K; kernel_tests_rest LIMIT: the limit of each of
+# the two all-features steps.
+kernel_tests() { env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout "$1" python3 -m pytest -v \
+  tests/test_kernels.py -p no:cacheprovider --tb=short --durations=0 -k "$2"; }
+kernel_tests_rest() {
+  kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
+  kernel_tests 120 "fused_renderer_matches_xla_walker"
+  env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout "$1" python3 scripts/check_render_impls.py \
+    --task all-features --frames 2 --impls xla,fused --out "$OUT/check_all_features.json"
+  kernel_tests "$1" "fused_renderer_matches_xla_every_feature"; }
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }
 update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
@@ -91,8 +91,7 @@ case "${1:-1}" in
   # short keeps the first; then the kernels' lowering checks (their GPU frame tests are part 1's)
   update_s8 190
   cmdbuf_s1 120
-  env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout 60 python3 -m pytest -v tests/test_kernels.py \
-    -p no:cacheprovider --tb=short -k "fused_lowers or auto_impl or fused_env_step"
+  kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
   ;;
 6)
   # the rest of 3 after 5: the graphs with bf16 + unroll 5 at one seed and at 8 seeds, the encoder
