@@ -34,7 +34,8 @@ from mjx_infopower.render import reference  # noqa: E402
 
 def main():
   p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  p.add_argument("--task", default="walker-walk")
+  p.add_argument("--task", default="walker-walk",
+                 help="a task of envs.TASKS, or all-features (tests/test_kernels.py's model)")
   p.add_argument("--frames", type=int, default=4)
   p.add_argument("--shadows", type=int, default=1)
   p.add_argument("--impls", default="xla,pallas,fused")
