@@ -1,6 +1,6 @@
 """Seeds sharded over 2 forced CPU devices give the per-seed results of the unsharded run
 (in a subprocess: XLA_FLAGS must be set before jax starts); the replicated videos reuse the env's
-buffer on its device.
+buffer on its device; the compiled programs hold no collectives (each device runs its own seeds).
 
 Integer / uint8 / bool leaves (replay frames, counters, RNG keys, first flags) are bitwise equal;
 float leaves agree to ~1e-6 relative, not bitwise: XLA:CPU picks different matmul blockings for a
@@ -64,6 +64,25 @@ print("EXACT", exact, "INTS_EXACT", ints_exact, "WORST", worst)
 for a, b in zip(flat_a, flat_b):
   np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
 assert ints_exact
+# Each device runs its own seeds (shard_map): no collectives in the compiled programs, also with
+# the ops that index the seed axis (the seed-looped conv), which plain jit partitioning split with
+# all-to-alls and permutes.
+import re
+from mjx_infopower.agents import conv
+def looped(x, w, b):
+  return conv.seedloop_conv(x, w, b, (2, 2))
+rng = np.random.default_rng(0)
+xs = [rng.normal(size=s).astype(np.float32) for s in ((4, 3, 8, 8, 2), (4, 4, 4, 2, 5), (4, 5))]
+looped_v = sharding.jit_seeds(looped, mesh)
+args = sharding.put(tuple(xs), sh)
+texts = {"iteration": it.lower(s0).compile().as_text(),
+         "seedloop": looped_v.lower(*args).compile().as_text()}
+for name, text in texts.items():
+  found = re.findall(r"(all-gather|all-reduce|all-to-all|collective-permute|reduce-scatter)", text)
+  assert not found, (name, sorted(set(found)))
+np.testing.assert_allclose(np.asarray(looped_v(*args)), np.asarray(jax.jit(jax.vmap(looped))(*xs)),
+                           rtol=1e-5, atol=1e-5)
+print("NO_COLLECTIVES")
 """
 
 
@@ -74,3 +93,4 @@ def test_sharded_equals_unsharded():
                      text=True, timeout=600)
   assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-4000:])
   assert "INTS_EXACT True" in r.stdout, r.stdout
+  assert "NO_COLLECTIVES" in r.stdout, r.stdout

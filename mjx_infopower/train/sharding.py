@@ -1,9 +1,13 @@
 """Seeds spread over devices and hosts: a 1-D `jax.sharding.Mesh` over a "seed" axis.
 
 Every leaf of the vmapped `RunState` (and of the per-seed inputs and outputs) has the seed axis
-first, so one `NamedSharding(mesh, P("seed"))` places seed i on device i // (seeds / devices);
-XLA then partitions the vmapped program along that axis with no cross-device communication (seeds
-are independent). Over several hosts, `jax.distributed.initialize` makes `jax.devices()` global and
+first, so one `NamedSharding(mesh, P("seed"))` places seed i on device i // (seeds / devices).
+The programs are `jax.shard_map`s over that axis: each device runs `vmap` over its own seeds, so
+there is no cross-device communication (seeds are independent) whatever the body does. Under plain
+`jit` with these shardings, XLA's partitioner had to split the vmapped program itself, and ops
+that index the seed axis (the looped convs of `conv_impl="seedloop"`, the grouped convs of
+`"lax"`) came out with all-gathers, all-to-alls and collective permutes (twenty-seventh session,
+2 forced CPU devices; tests/test_sharding.py checks the compiled program has none). Over several hosts, `jax.distributed.initialize` makes `jax.devices()` global and
 the same mesh spans all hosts (multi-controller JAX: every process runs this same program).
 """
 
@@ -89,10 +93,23 @@ def to_host(tree):
   return jax.tree.map(np.asarray, tree)
 
 
+def _per_device(fn, mesh: Mesh, in_specs):
+  """`fn` (already vmapped over seeds) as a shard_map over the seed axis: each device runs it on
+  its own seeds. No replication check: every output is split over seeds, and the check has no
+  rules for some of the body's primitives (Pallas calls, custom_vmap)."""
+  return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=PartitionSpec(AXIS),
+                       check_vma=False)
+
+
 def jit_seeds(fn, mesh: Mesh, donate: bool = False):
-  """`jax.jit(jax.vmap(fn))` with every input and output sharded over seeds."""
+  """`jax.jit(jax.vmap(fn))` with every input and output sharded over seeds, each device running
+  the vmap over its own seeds (shard_map)."""
   sh = seed_sharding(mesh)
-  return jax.jit(jax.vmap(fn), in_shardings=sh, out_shardings=sh,
+
+  def per_seeds(*args):
+    return _per_device(jax.vmap(fn), mesh, PartitionSpec(AXIS))(*args)
+  per_seeds.__name__ = per_seeds.__qualname__ = getattr(fn, "__name__", "fn")
+  return jax.jit(per_seeds, in_shardings=sh, out_shardings=sh,
                  donate_argnums=(0,) if donate else ())
 
 
@@ -104,7 +121,9 @@ def jit_seeds_with_constants(fn, constants, mesh: Mesh, donate: bool = False) ->
   sh, rep = seed_sharding(mesh), NamedSharding(mesh, PartitionSpec())
 
   def per_seeds(c, args):
-    return jax.vmap(lambda *a: fn(c, *a))(*args)
+    def local(c, args):
+      return jax.vmap(lambda *a: fn(c, *a))(*args)
+    return _per_device(local, mesh, (PartitionSpec(), PartitionSpec(AXIS)))(c, args)
   per_seeds.__name__ = per_seeds.__qualname__ = getattr(fn, "__name__", "fn")
   jitted = jax.jit(per_seeds, in_shardings=(rep, sh), out_shardings=sh,
                    donate_argnums=(1,) if donate else ())
