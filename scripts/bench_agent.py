@@ -28,6 +28,7 @@ import jax.numpy as jnp
 
 from mjx_infopower import agents
 from mjx_infopower import outputs
+from mjx_infopower.agents import config as agents_config
 
 
 def random_batch(rng, seeds, batch, length, image, action_size):
@@ -108,7 +109,8 @@ def main(argv=None):
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
-  p.add_argument("--conv-impl", default="patches", help="comma-separated AgentConfig.conv_impl values")
+  p.add_argument("--conv-impl", default="auto",
+                 help="comma-separated AgentConfig.conv_impl values (auto: the default's choice here)")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
@@ -132,6 +134,7 @@ def main(argv=None):
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
                            args.dtypes.split(","), configs)
   for variant, impl, dtype, s in grid:
+    impl = agents_config.resolve_conv_impl(impl)
     r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
     r["conv_impl"] = impl
     rows.append(r)

@@ -192,3 +192,18 @@ def test_decoder_impls_share_params_and_agree(impl):
 def test_patch_conv_transpose_bad_form_is_an_error():
   with pytest.raises(ValueError, match="form must be one of"):
     conv.conv_transpose_patches(jnp.zeros((1, 2, 2, 1)), jnp.zeros((4, 4, 1, 1)), None, (2, 2), "x")
+
+
+def test_auto_conv_impl_is_seedloop_on_gpu_only(monkeypatch):
+  """conv_impl="auto" (the default): the patch matmuls on the CPU, the seed-looped library convs
+  on a GPU (measured fastest there at one seed and at 8); an explicit name stays as it is."""
+  from mjx_infopower.agents import config as agents_config  # pylint: disable=g-import-not-at-top
+  assert agents_config.AgentConfig().conv_impl == "auto"
+  monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+  assert agents_config.resolve_conv_impl("auto") == "patches"
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  assert agents_config.resolve_conv_impl("auto") == "seedloop"
+  for impl in ("patches", "s2d", "seedloop", "lax"):
+    assert agents_config.resolve_conv_impl(impl) == impl
+  with pytest.raises(ValueError, match="conv_impl"):
+    agents_config.AgentConfig(conv_impl="cudnn")

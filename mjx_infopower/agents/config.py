@@ -44,7 +44,19 @@ from typing import Optional
 
 OBS_BOUNDS = ("nwj", "nce", "ba", "none")
 DTYPES = ("float32", "bfloat16")
-CONV_IMPLS = ("patches", "s2d", "seedloop", "lax")
+CONV_IMPLS = ("auto", "patches", "s2d", "seedloop", "lax")
+
+
+def resolve_conv_impl(impl: str) -> str:
+  """The conv form "auto" stands for: "seedloop" on a GPU, where it measured fastest (NVIDIA H200,
+  infopower-nwj f32: 97.6 seed-updates/s at 8 seeds against the patches' 69.7, and cuDNN's convs
+  57.1 updates/s at one seed against 43.6; BENCHMARKS.md, twenty-seventh session), "patches"
+  elsewhere (on the CPU seedloop was 1.3x slower under vmap). Speed only: every form computes
+  nn.Conv's values (tests/test_conv.py)."""
+  if impl != "auto":
+    return impl
+  import jax  # pylint: disable=g-import-not-at-top  (the config module stays jax-free to import)
+  return "seedloop" if jax.default_backend() == "gpu" else "patches"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,12 +119,13 @@ class AgentConfig:
   # --- compute ---
   compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
   scan_unroll: int = 1            # lax.scan unroll of the time / imagination loops (speed only)
-  conv_impl: str = "patches"      # encoder convs and decoder transposed convs: "patches" (slices
-                                  # + matmul, fast under seed vmap; agents/conv.py) | "s2d"
-                                  # (the encoder's patches from contiguous space-to-depth
-                                  # slices, decoder as "patches") | "seedloop" (the
-                                  # library convs, transposed ones too, looped over seeds
-                                  # under vmap: conv.seedloop_conv) | "lax" (nn.Conv /
+  conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
+                                  # (resolve_conv_impl: seedloop on a GPU, patches elsewhere) |
+                                  # "patches" (slices + matmul, fast under seed vmap on the CPU;
+                                  # agents/conv.py) | "s2d" (the encoder's patches from
+                                  # contiguous space-to-depth slices, decoder as "patches") |
+                                  # "seedloop" (the library convs, transposed ones too, looped
+                                  # over seeds under vmap: conv.seedloop_conv) | "lax" (nn.Conv /
                                   # nn.ConvTranspose, the reference)
 
   def __post_init__(self):
