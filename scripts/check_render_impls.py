@@ -51,8 +51,12 @@ def main():
     m = reference.load_model(args.task)
     camera = reference.TASK_CAMERAS[args.task.split("-")[0]]
   template, fields = posed_batch(m, args.frames, seed=11)
-  cpu = jax.devices("cpu")[0]
   accel = jax.devices()[0]
+  try:
+    cpu = jax.devices("cpu")[0]
+  except RuntimeError:   # JAX_PLATFORMS without cpu (the twenty-seventh session's GPU call)
+    cpu = None
+    print("no CPU backend (JAX_PLATFORMS): the xla@cpu reference column is left out", flush=True)
   frames, times = {}, {}
   for impl in args.impls.split(","):
     r = render.make_renderer(m, camera=camera, impl=impl, cull=False, shadows=bool(args.shadows))
@@ -71,7 +75,7 @@ def main():
       with jax.default_matmul_precision("float32"):
         fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
         frames[f"xla-f32@{accel.platform}"] = jax.device_get(fn(fields))
-  if accel.platform != "cpu":   # the reference on the host
+  if accel.platform != "cpu" and cpu is not None:   # the reference on the host
     r = render.make_renderer(m, camera=camera, impl="xla", cull=False, shadows=bool(args.shadows),
                              loop=False)
     with jax.default_device(cpu):

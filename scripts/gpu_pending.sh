@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
-# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the most
-# valuable pieces of 1 and 3 in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2
+# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the issue 3
+# figures of the default conv form in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2
 # after 1) with carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
@@ -26,34 +26,22 @@ kernel_tests() { env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout "$1" python3 
 kernel_tests_rest() {
   kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
   kernel_tests 120 "fused_renderer_matches_xla_walker"
-  env JAX_PLATFORMS=cuda PYTHONUNBUFFERED=1 timeout "$1" python3 scripts/check_render_impls.py \
+  env PYTHONUNBUFFERED=1 timeout "$1" python3 scripts/check_render_impls.py \
     --task all-features --frames 2 --impls xla,fused --out "$OUT/check_all_features.json"
   kernel_tests "$1" "fused_renderer_matches_xla_every_feature"; }
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }
-update_s8() { timeout "$1" python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 \
-  --no-single --conv-impl patches,seedloop --out "$OUT/agent_s8_conv.json"; }
-# XLA's while loops as CUDA-graph conditional nodes (no host round trip per scan step)
-CMDBUF="--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"
-# One seed, f32, with and without $CMDBUF, same machine. The one-seed update is ~130 sequential
-# scan steps (observe 50 + imagine 15, forward and backward), each several small kernels: if launch
-# and loop overhead is a large share of its 23.8 ms (scan unroll 5 bought 17%), graphs should cut
-# it (prediction: 10-30%).
-# The default run also times cuDNN's convs (`lax`) at one seed, where no vmap groups them: the
-# encoder was 8.4 of the 24.3 ms with the patch convs (fifth session).
-cmdbuf_s1() { local BA="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 0 --iters 30"
-  timeout "$1" $BA --conv-impl patches,lax --out "$OUT/agent_s1_default.json"
-  XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" timeout "$1" $BA \
-    --out "$OUT/agent_s1_cmdbuf_while.json"; }
 case "${1:-1}" in
 1)
-  # What the twenty-fifth and twenty-sixth sessions' part 1 left (measured: cartpole at 8192,
+  # What the twenty-fifth to twenty-seventh sessions' part 1 left (measured: cartpole at 8192,
   # 2,471,881 composited, target met; cheetah composited at 8192; walker physics at 1/64/1024;
-  # cartpole composited at 64): the 7 kernel tests, walker + render and + composite at 1/64/1024,
-  # cartpole composited at 1024
+  # cartpole composited at 64; walker + render at 1 and 64, H200, compile ~30 s a row): the
+  # 7 kernel tests (the all-features frame test did not finish in 90 s on an H200 either), walker
+  # + render at 1024 and + composite at 1/64/1024, cartpole composited at 1024 (cut at 40 s)
   kernel_tests_rest 90   # 60 + 120 + 90 + 90 s
-  timeout 150 $B --tasks walker-walk --batch-sizes 1,64,1024 --modes render,composite --out "$OUT/env_walker_small.json"
-  timeout 40 $B --tasks cartpole-balance_sparse --batch-sizes 1024 --modes composite --out "$OUT/env_cartpole_1024.json"
+  timeout 80 $B --tasks walker-walk --batch-sizes 1024 --modes render --out "$OUT/env_walker_render_1024.json"
+  timeout 200 $B --tasks walker-walk --batch-sizes 1,64,1024 --modes composite --out "$OUT/env_walker_composite.json"
+  timeout 90 $B --tasks cartpole-balance_sparse --batch-sizes 1024 --modes composite --out "$OUT/env_cartpole_1024.json"
   ;;
 2)
   # quadruped (our port; contacts pruned): its GPU compile was never timed, so it goes first with a long limit
@@ -69,7 +57,7 @@ case "${1:-1}" in
   # usual speed), then a device trace of the whole update by kernel (profile_agent.py also
   # writes the optimised HLO next to the JSON).
   encoder_s8 150
-  update_s8 200   # the whole update at 8 seeds with each encoder form (sixth session, f32 patches: 131 ms)
+  # (the whole update at 8 seeds, patches vs seedloop: measured in the twenty-seventh session)
   timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
     --out "$OUT/prof_s8.json"
   # the fastest settings known so far together (bf16 12-20%, unroll 5 17% at one seed)
@@ -86,27 +74,25 @@ case "${1:-1}" in
     --out "$OUT/train_bf16_u5.json"
   ;;
 5)
-  # One call only (a session whose device time allows one): the issue 3 levers to decide on
-  # (patches vs seedloop at 8 seeds; CUDA graphs at one seed), in order of value, so a call cut
-  # short keeps the first; then the kernels' lowering checks (their GPU frame tests are part 1's)
-  update_s8 190
-  cmdbuf_s1 120
+  # The new default conv form (conv_impl="auto" = seedloop on a GPU; twenty-seventh session,
+  # H200 f32: 57.1 upd/s at one seed with cuDNN's convs, 97.6 seed-upd/s at 8 seeds) against the
+  # issue 3 targets (100 upd/s at one seed, 400 seed-upd/s at 8 or 16): f32 and bf16 at one seed
+  # and 8 and 16 seeds, then bf16 + scan unroll 5. Predictions: f32 one seed ~57 (= lax), bf16
+  # 12-20% above f32, unroll 5 another ~17% at one seed; 16 seeds <= 1.2x 8 seeds' aggregate.
+  timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32,bfloat16 \
+    --seeds 8,16 --out "$OUT/agent_auto.json"
+  timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
+    --unroll 5 --out "$OUT/agent_auto_bf16_u5.json"
   kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
   ;;
 6)
-  # the rest of 3 after 5: the graphs with bf16 + unroll 5 at one seed and at 8 seeds, the encoder
-  # alone at 8 seeds, the trace (in order of value; the call's limit may cut the trace)
-  # the fastest one-seed settings known (bf16, scan unroll 5) with and without the graphs
-  for cb in "" "$CMDBUF"; do
-    XLA_FLAGS="${XLA_FLAGS:-} $cb" timeout 110 python3 scripts/bench_agent.py --variants infopower-nwj \
-      --dtypes bfloat16 --seeds 0 --unroll 5 --iters 30 --out "$OUT/agent_s1_bf16_u5${cb:+_cmdbuf}.json"
-  done
-  encoder_s8 150
-  XLA_FLAGS="${XLA_FLAGS:-} $CMDBUF" timeout 150 \
-    python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32 --seeds 8 --no-single \
-    --conv-impl patches --out "$OUT/agent_s8_cmdbuf_while.json"
+  # the rest of 3 after 5: where the default's update spends its time at 8 seeds (a device trace
+  # by kernel, seedloop convs), and the encoder alone in each form. The CUDA-graph while loops
+  # (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL) are dropped: at one seed they changed
+  # nothing (43.3 vs 43.6 upd/s, H200, twenty-seventh session; predicted 10-30%).
   timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
-    --out "$OUT/prof_s8.json"
+    --conv-impl seedloop --out "$OUT/prof_s8_seedloop.json"
+  encoder_s8 150
   ;;
 7)
   # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at

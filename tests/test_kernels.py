@@ -274,6 +274,8 @@ def test_auto_impl_is_fused_on_gpu_only(monkeypatch):
   the whole-frame kernel on a GPU, the XLA renderer whenever culling or loops are asked for."""
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   m = reference.load_model("cartpole-balance")
+  # as on the CPU (also when this file runs on a GPU, where the backend is really "gpu")
+  monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
   assert render.make_renderer(m).impl == "xla"
   assert envs.make("cartpole-balance")._renderer.impl == "xla"  # pylint: disable=protected-access
   monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
