@@ -7,7 +7,10 @@ pairwise (segmentation mismatch, fraction of RGB values off by more than 1, larg
 `--task all-features` takes tests/test_kernels.py's model of every feature (camera 0). Each impl's
 lowering and compile are timed and printed as they finish (flushed), so a call cut by its time
 limit still says which compile was slow: in the twenty-sixth session the kernel test on that model
-did not finish in ~220 s on an H100.
+did not finish in ~220 s on an H100 (nor in 90 s on an H200 in the twenty-seventh). On this CPU
+the XLA renderer of that model compiles in 4.2 s as loops (the CPU default) and 7.5 s vectorised
+(the GPU's form), so the GPU's slow step is most likely Triton compiling the fused kernel with
+every primitive inlined; `fused-rolled` times the rolled kernel beside it.
 
 Written after the sixth session's H100 call: there the whole-frame kernel matched the GPU's XLA
 renderer's segmentation exactly but 0.24% of RGB values differed by more than 1 (the CPU test
@@ -38,7 +41,9 @@ def main():
                  help="a task of envs.TASKS, or all-features (tests/test_kernels.py's model)")
   p.add_argument("--frames", type=int, default=4)
   p.add_argument("--shadows", type=int, default=1)
-  p.add_argument("--impls", default="xla,pallas,fused")
+  p.add_argument("--impls", default="xla,pallas,fused",
+                 help="comma-separated: xla, pallas, fused, fused-rolled (the fused kernel with "
+                      "rolled loops over primitives: make_renderer(kernel_unroll=False))")
   p.add_argument("--out", default=None)
   outputs.add_overwrite_flag(p)
   args = p.parse_args()
@@ -59,7 +64,8 @@ def main():
     print("no CPU backend (JAX_PLATFORMS): the xla@cpu reference column is left out", flush=True)
   frames, times = {}, {}
   for impl in args.impls.split(","):
-    r = render.make_renderer(m, camera=camera, impl=impl, cull=False, shadows=bool(args.shadows))
+    kw = {"impl": "fused", "kernel_unroll": False} if impl == "fused-rolled" else {"impl": impl}
+    r = render.make_renderer(m, camera=camera, cull=False, shadows=bool(args.shadows), **kw)
     fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
     t0 = time.perf_counter()
     lowered = fn.lower(fields)
@@ -86,7 +92,7 @@ def main():
   names = list(frames)
   rows = []
   print(f"{args.task}, {args.frames} frames, shadows {bool(args.shadows)}, accelerator {accel.device_kind}")
-  print(f"{'a':<14}{'b':<14}{'seg mismatch':>14}{'rgb off >1':>12}{'max':>6}{'mean':>9}")
+  print(f"{'a':<20}{'b':<20}{'seg mismatch':>14}{'rgb off >1':>12}{'max':>6}{'mean':>9}")
   for i, a in enumerate(names):
     for b in names[i + 1:]:
       seg = float(np.mean(frames[a]["segmentation"] != frames[b]["segmentation"]))
@@ -94,7 +100,7 @@ def main():
       row = {"a": a, "b": b, "seg_mismatch": seg, "rgb_off_gt1": float(np.mean(d > 1)),
              "rgb_max": int(d.max()), "rgb_mean": float(d.mean())}
       rows.append(row)
-      print(f"{a:<14}{b:<14}{seg:>14.5f}{row['rgb_off_gt1']:>12.5f}{row['rgb_max']:>6}"
+      print(f"{a:<20}{b:<20}{seg:>14.5f}{row['rgb_off_gt1']:>12.5f}{row['rgb_max']:>6}"
             f"{row['rgb_mean']:>9.4f}")
   if args.out:
     with open(args.out, "w") as f:

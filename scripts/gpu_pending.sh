@@ -27,7 +27,7 @@ kernel_tests_rest() {
   kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
   kernel_tests 120 "fused_renderer_matches_xla_walker"
   env PYTHONUNBUFFERED=1 timeout "$1" python3 scripts/check_render_impls.py \
-    --task all-features --frames 2 --impls xla,fused --out "$OUT/check_all_features.json"
+    --task all-features --frames 2 --impls xla,fused-rolled,fused --out "$OUT/check_all_features.json"
   kernel_tests "$1" "fused_renderer_matches_xla_every_feature"; }
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }

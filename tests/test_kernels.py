@@ -246,6 +246,22 @@ def test_fused_renderer_matches_xla_walker(kw):
   assert (diff > 1).mean() <= 1e-3, (diff > 1).mean()
 
 
+def test_fused_kernel_unrolled_equals_rolled():
+  """make_renderer(kernel_unroll=...): the whole-frame kernel with every primitive inlined (the
+  GPU's default) and as rolled loops (the interpreter's) render the same frames."""
+  m = reference.load_model("cartpole-balance")
+  template, fields = posed_batch(m, 2, seed=3)
+  frames = []
+  for unroll in (True, False):
+    r = render.make_renderer(m, camera=0, height=16, width=16, impl="fused", kernel_unroll=unroll)
+    frames.append(jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))(fields))
+  np.testing.assert_array_equal(frames[0]["segmentation"], frames[1]["segmentation"])
+  np.testing.assert_array_equal(frames[0]["rgb"], frames[1]["rgb"])
+  assert len(np.unique(np.asarray(frames[0]["segmentation"]))) >= 3
+  with pytest.raises(ValueError, match="kernel_unroll"):
+    render.make_renderer(m, impl="xla", kernel_unroll=False)
+
+
 @pytest.mark.parametrize("unroll", [True, False])
 def test_fused_lowers_to_triton_for_cuda(unroll):
   """The vmapped whole-frame kernel (every op: gathers, asin, pow, the shadow loop) lowers

@@ -316,7 +316,8 @@ def pose(mx, d):
 def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, width: int = 64,
                   shadows: bool = True, fusion_barriers: bool = True,
                   cull: Optional[bool] = None, cull_tile: int = 8, cull_k: int = 2,
-                  impl: str = "auto", loop: Optional[bool] = None) -> Renderer:
+                  impl: str = "auto", loop: Optional[bool] = None,
+                  kernel_unroll: Optional[bool] = None) -> Renderer:
   """Builds a renderer for camera `camera` of `mj_model` at `height` x `width` pixels.
 
   shadows: one occlusion ray per shadow-casting model light (as MuJoCo draws shadow maps); costs
@@ -338,7 +339,9 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   reference); "pallas": the primary and shadow ray passes as one
   kernel each (kernels/raytrace.py); "fused": the whole frame, shading included, as one kernel
   (kernels/render_fused.py). Both kernels are Triton on GPU and Pallas' slow interpreter
-  elsewhere (CPU use is for tests); no culling with them.
+  elsewhere (CPU use is for tests); no culling with them. kernel_unroll ("fused" only): inline
+  every primitive's test in the kernel (`render_fused.render`'s unroll; None: on a GPU, rolled
+  loops in the interpreter); a rolled kernel is smaller for Triton to compile.
   All static (fix the program).
   """
   if impl not in IMPLS:
@@ -364,6 +367,8 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     loop = on_cpu and not cull
   if loop and (cull or impl != "xla"):
     raise ValueError("render.make_renderer: loop=True needs impl='xla' and cull=False")
+  if kernel_unroll is not None and impl != "fused":
+    raise ValueError(f"render.make_renderer: kernel_unroll is for impl='fused', not {impl!r}")
   lights = scene_lib.make_lights(mj_model)
   rays_cam = camera_rays(float(mj_model.cam_fovy[camera]), height, width)   # [P, 3]
   znear = float(mj_model.vis.map.znear * mj_model.stat.extent)
@@ -415,7 +420,7 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
         light_xform = jnp.concatenate(shading.light_poses(lights, data), axis=1)    # [L, 6]
       else:
         light_xform = jnp.zeros((0, 6), jnp.float32)
-      return frame(*render_fused.render(fused, prims, light_xform))
+      return frame(*render_fused.render(fused, prims, light_xform, unroll=kernel_unroll))
     # HIGHEST: on a GPU the default lets this [P,3]x[3,3] product run in TF32 (10-bit mantissa),
     # which moved 0.26% of walker RGB values by >1 vs the CPU (scripts/check_render_impls.py)
     dirs = jnp.einsum("ij,pj->pi", cam_mat, rays_cam, precision=jax.lax.Precision.HIGHEST)  # [P,3]
