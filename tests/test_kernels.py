@@ -325,3 +325,34 @@ def test_fused_env_step_nested_vmap_lowers_for_cuda(monkeypatch):
       [ln for ln in text.splitlines() if "grid_x" in ln][:2])
   out = exported.out_avals
   assert any(a.shape == (seeds, per_seed, 64, 64, 3) and a.dtype == jnp.uint8 for a in out), out
+
+
+def test_training_iteration_lowers_for_cuda(monkeypatch):
+  """The whole training iteration as a GPU runs it (traced as on a GPU: the fused render kernel,
+  the seed-looped convs of conv_impl="auto", the shard_map over seeds) lowers for CUDA: Triton
+  kernels in it, plain convs (no grouped form, feature_group_count 1), no collectives."""
+  pytest.importorskip("jax._src.pallas.triton.pallas_call_registration")
+  import re  # pylint: disable=g-import-not-at-top
+  from mjx_infopower.agents import config as agents_config  # pylint: disable=g-import-not-at-top
+  from mjx_infopower.train import config, program, sharding  # pylint: disable=g-import-not-at-top
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  assert agents_config.resolve_conv_impl("auto") == "seedloop"
+  cfg = config.load("debug", task="cartpole-balance_sparse", variant="infopower-nwj", seeds=2,
+                    distractor="procedural")
+  env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
+  assert env._renderer.impl == "fused"  # pylint: disable=protected-access
+  consts, init_fn, iteration_fn, _ = program.make_train_with_constants(
+      cfg, env, eval_env, program.make_agent(cfg, env))
+  mesh = sharding.make_mesh(cfg.seeds)
+  init_v = sharding.jit_seeds_with_constants(init_fn, consts, mesh)
+  state = jax.eval_shape(init_v, program.seed_keys(cfg), program.per_seed_hparams(cfg))
+  it_v = sharding.jit_seeds_with_constants(iteration_fn, consts, mesh, donate=True)
+  check = jax.export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")
+  const_shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), consts)
+  text = jax.export.export(it_v._jitted, platforms=["cuda"], disabled_checks=[check])(  # pylint: disable=protected-access
+      const_shapes, (state,)).mlir_module()
+  assert text.count("xla.gpu.triton") >= 1
+  groups = set(re.findall(r"feature_group_count = (\d+)", text))
+  assert groups == {"1"}, groups
+  found = re.findall(r"(all_gather|all_reduce|all_to_all|collective_permute|reduce_scatter)", text)
+  assert not found, sorted(set(found))
