@@ -61,6 +61,21 @@ def make_runner(agent, seeds, inner):
   return jax.jit(run, donate_argnums=0), jax.jit(agent.init)
 
 
+def update_flops(variant, args, overrides) -> float:
+  """FLOPs of one seed's update by XLA's cost analysis of the lowered (unoptimised) program, with
+  the time and imagination scans fully unrolled (the analysis counts a loop body once, whatever
+  its trip count). Lowering only: nothing is compiled or run."""
+  unrolled = max(args.length, args.horizon)
+  agent = agents.make(variant, (args.image, args.image, 3), args.action_size, horizon=args.horizon,
+                      **dict(overrides, scan_unroll=unrolled))
+  ts = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
+  batch = jax.eval_shape(lambda: random_batch(jax.random.PRNGKey(1), 0, args.batch, args.length,
+                                              args.image, args.action_size))
+  cost = jax.jit(agent.update).lower(ts, batch, jax.random.PRNGKey(2)).cost_analysis()
+  cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+  return float(cost.get("flops", float("nan")))
+
+
 def bench_one(variant, dtype, seeds, args, overrides):
   agent = agents.make(variant, (args.image, args.image, 3), args.action_size,
                       compute_dtype=dtype, horizon=args.horizon, scan_unroll=args.unroll,
@@ -111,6 +126,8 @@ def main(argv=None):
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
   p.add_argument("--conv-impl", default="auto",
                  help="comma-separated AgentConfig.conv_impl values (auto: the default's choice here)")
+  p.add_argument("--no-flops", action="store_true",
+                 help="skip the FLOP count per update (XLA's cost analysis, lowering only)")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
@@ -125,26 +142,34 @@ def main(argv=None):
         f"B={args.batch} T={args.length} H={args.horizon} {args.image}x{args.image}, "
         f"{args.inner} updates per call")
   header = f"{'variant':24s} {'dtype':9s} {'seeds':>6s} {'upd/s':>9s} {'seed-upd/s':>11s} " \
-           f"{'ms/upd':>8s} {'compile s':>9s}"
+           f"{'ms/upd':>8s} {'compile s':>9s} {'TFLOP/s':>8s}"
   print(header + "\n" + "-" * len(header))
   meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
           "host": platform.processor() or platform.machine(), "args": vars(args),
           "xla_flags": os.environ.get("XLA_FLAGS", "")}
   rows = []
+  flops = {}   # variant -> FLOPs per seed-update (the same for every conv form and dtype)
+  meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
                            args.dtypes.split(","), configs)
   for variant, impl, dtype, s in grid:
     impl = agents_config.resolve_conv_impl(impl)
     r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
     r["conv_impl"] = impl
+    if not args.no_flops and variant not in flops:
+      flops[variant] = update_flops(variant, args, overrides)
+    r["flops_per_seed_update"] = flops.get(variant, float("nan"))
+    r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
     print(f"{variant[:16] + ':' + impl[:8]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
-          f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f}",
-          flush=True)
+          f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
+          f"{r['tflops_per_s']:8.2f}", flush=True)
     with open(args.out, "w") as f:   # after every row: a run cut by a time limit keeps its rows
       json.dump({"meta": meta, "rows": rows}, f, indent=2)
-  print("(* = one seed without vmap)")
+  print("(* = one seed without vmap; TFLOP/s = XLA's FLOP count of one seed's update x seed-upd/s)")
+  for variant, f in flops.items():
+    print(f"{variant}: {f / 1e9:.1f} GFLOP per seed-update")
   print(f"wrote {args.out}")
 
 
