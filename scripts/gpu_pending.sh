@@ -83,6 +83,11 @@ case "${1:-1}" in
     --seeds 8,16 --out "$OUT/agent_auto.json"
   timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
     --unroll 5 --out "$OUT/agent_auto_bf16_u5.json"
+  # dreamer's decoder under seedloop is cuDNN's transposed conv looped over seeds: before its
+  # learning run (twenty-fifth session, patches: 110 ms at 4 seeds on an H100), prediction: not
+  # slower than the patches
+  timeout 150 python3 scripts/bench_agent.py --variants dreamer --dtypes float32 --seeds 4 \
+    --no-single --conv-impl patches,seedloop --out "$OUT/agent_dreamer_s4.json"
   kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
   ;;
 6)
