@@ -2,8 +2,9 @@
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the issue 3
 # figures of the default conv form in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2
-# after 1) with carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
-# scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
+# after 1, 8 = walker collection latency with CUDA graphs) with carry [".whl", ".gpu_extra"] (.whl
+# from ../shared/device/wheels.sh, .gpu_extra from scripts/make_gpu_extra.sh; quadruped needs the
+# latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its time
 # limit still returns what it measured. Each step has its own limit so one slow step cannot eat the
 # call. Order = value per second of device time. Issue 2's table: batch sizes 1, 64, 1024, 8192 for
@@ -105,5 +106,16 @@ case "${1:-1}" in
   timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
   timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
   timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
+  ;;
+8)
+  # Collection latency, the floor of a walker run at few seeds (twenty-sixth session, H100: 11.5 ms
+  # per agent step at B=1, 20 MJX steps of ~0.58 ms, ~5.8 s of a ~13 s iteration): walker physics
+  # at B=4 (4 seeds, one env each) with and without XLA's while loops as CUDA-graph nodes (the
+  # solver's iterations are while loops). Prediction: the graphs cut it by 10-40%; on the agent
+  # they changed nothing, but the physics step is far more launch-bound.
+  for cb in "" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
+    XLA_FLAGS="${XLA_FLAGS:-} $cb" timeout 100 $B --tasks walker-walk --batch-sizes 4 --modes physics \
+      --out "$OUT/env_walker_b4${cb:+_cmdbuf}.json"
+  done
   ;;
 esac
