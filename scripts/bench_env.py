@@ -45,9 +45,10 @@ def parse_args(argv=None):
   p.add_argument("--warp-steps", type=int, default=50, help="agent steps for Playground+Warp (0: skip)")
   p.add_argument("--mujoco-gl", default=os.environ.get("MUJOCO_GL") or ("egl" if shutil.which("nvidia-smi") else "osmesa"))
   p.add_argument("--shadows", type=int, default=1, help="1: renderer shadow rays (default), 0: none")
-  p.add_argument("--render-impl", default="xla", choices=["xla", "pallas", "fused"],
+  p.add_argument("--render-impl", default="xla", choices=["xla", "pallas", "fused", "fused-rolled"],
                  help="envs.make(render_impl=...): pallas = ray kernels, fused = whole-frame "
-                      "kernel (GPU)")
+                      "kernel (GPU), fused-rolled = that kernel with rolled loops over primitives "
+                      "(render_kernel_unroll=False)")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
@@ -73,13 +74,20 @@ def machine() -> dict:
 
 # ---- ours ----------------------------------------------------------------------------------------
 
+def render_options(impl: str) -> dict:
+  """envs.make's renderer keywords for --render-impl."""
+  if impl == "fused-rolled":
+    return {"render_impl": "fused", "render_kernel_unroll": False}
+  return {"render_impl": impl}
+
+
 def bench_ours(task: str, batch: int, mode: str, args) -> dict:
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   env = envs.make(task, image_size=args.image_size, action_repeat=args.action_repeat,
                   distractor=args.distractor if mode == "composite" else None,
-                  shadows=bool(args.shadows), render_impl=args.render_impl)
+                  shadows=bool(args.shadows), **render_options(args.render_impl))
 
   # the distractor videos are an argument of the program, as in the training program (a constant
   # compiled into it costs seconds of compile: docs/PERF_NOTES.md, sixteenth session)

@@ -103,6 +103,10 @@ case "${1:-1}" in
 7)
   # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
   # 8192, whose GPU compile was never timed, first with the longest limit)
+  # the rolled kernel first: quadruped's unrolled kernel IR is 3x walker's (all-features': 8x, the
+  # test that never finished), so its Triton compile may be the slow one
+  timeout 120 $B --tasks quadruped-walk --batch-sizes 8192 --modes render --render-impl fused-rolled \
+    --out "$OUT/env_quadruped_rolled.json"
   timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
   timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
   timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"

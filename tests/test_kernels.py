@@ -260,6 +260,9 @@ def test_fused_kernel_unrolled_equals_rolled():
   assert len(np.unique(np.asarray(frames[0]["segmentation"]))) >= 3
   with pytest.raises(ValueError, match="kernel_unroll"):
     render.make_renderer(m, impl="xla", kernel_unroll=False)
+  from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  with pytest.raises(ValueError, match="kernel_unroll"):   # the env's option reaches the renderer
+    envs.make("cartpole-balance", render_impl="xla", render_kernel_unroll=False)
 
 
 @pytest.mark.parametrize("unroll", [True, False])

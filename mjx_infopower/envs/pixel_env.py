@@ -76,6 +76,8 @@ class EnvConfig:
   render_impl: str = "auto"        # render.IMPLS: "auto" ("fused" on GPU, "xla" elsewhere); "xla";
                                    # "pallas" (ray passes as kernels); "fused" (whole frame)
                                    # (kernels/raytrace.py, render_fused.py; for GPU: interpreted, slow, on CPU)
+  render_kernel_unroll: bool | None = None  # "fused": inline every primitive in the kernel (None:
+                                   # on a GPU); False rolls them (smaller for Triton to compile)
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
@@ -112,7 +114,8 @@ class PixelEnv:
     self._template = mjx.make_data(task.mjx_model)
     size = config.image_size
     self._renderer = render_lib.make_renderer(task.mj_model, camera=task.spec.camera, height=size, width=size,
-                                              shadows=config.shadows, impl=config.render_impl)
+                                              shadows=config.shadows, impl=config.render_impl,
+                                              kernel_unroll=config.render_kernel_unroll)
     self._distractor = None
     if config.distractor is not None:
       from mjx_infopower import distractors  # pylint: disable=g-import-not-at-top  (imports envs)
