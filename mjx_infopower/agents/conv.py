@@ -18,6 +18,9 @@ stride^2 output phases, one matmul with the kernel and weight-free shifts and su
 `SeedLoopConv` is the other way round: it keeps the library conv (no patches) and gives it a vmap
 rule that loops over the seeds' weights instead of grouping them (`seedloop_conv`, both
 directions of the conv and its gradients; `conv_impl="seedloop"`).
+
+The default, `conv_impl="auto"` (`config.resolve_conv_impl`), is the seed loop on a GPU (on an
+H200 it beat the patches by 40% at 8 seeds) and the patches on the CPU.
 """
 
 from __future__ import annotations
