@@ -37,9 +37,9 @@ def fast_jit(fn):
 
 
 @functools.lru_cache(maxsize=None)
-def compiled(variant="infopower-nwj", dtype="float32"):
+def compiled(variant="infopower-nwj", dtype="float32", **overrides):
   """(agent, jitted update, jitted act(..., explore)) shared by the tests: each compiles once."""
-  agent = agents.make(variant, OBS, A, compute_dtype=dtype, **agents.DEBUG_OVERRIDES)
+  agent = agents.make(variant, OBS, A, compute_dtype=dtype, **agents.DEBUG_OVERRIDES, **overrides)
   acts = {e: fast_jit(functools.partial(agent.act, explore=e)) for e in (False, True)}
   act = lambda *args, explore: acts[explore](*args)
   return agent, fast_jit(agent.update), act
@@ -186,8 +186,9 @@ def test_no_nan_at_uint8_extremes_and_zero_rewards(pixel):
   assert all_finite(ts.params) and all_finite(ts.opt_state)
 
 
-def test_vmap_over_seeds_equals_separate_runs():
-  agent, update, _ = compiled()
+@pytest.mark.parametrize("conv_impl", ["auto", "seedloop"])   # the CPU's default, the GPU's
+def test_vmap_over_seeds_equals_separate_runs(conv_impl):
+  agent, update, _ = compiled(conv_impl=conv_impl)
   batch = make_batch()
   seeds = jnp.arange(3)
   init_keys = jax.vmap(jax.random.PRNGKey)(seeds)
