@@ -121,8 +121,8 @@ def update_activation_bytes(cfg) -> int:
   """One seed's update temporaries (the calibrated estimate of the module docstring)."""
   from mjx_infopower.agents import config as agents_config
   acfg = agents_config.load(cfg.variant, dict(cfg.agent))
-  per_frame = UPDATE_COPIES * 4 * conv_floats(cfg.image_size, acfg.encoder_channels,
-                                              patches=agents_config.resolve_conv_impl(acfg.conv_impl) == "patches")
+  patches = agents_config.resolve_conv_impl(acfg.conv_impl) == "patches"
+  per_frame = UPDATE_COPIES * 4 * conv_floats(cfg.image_size, acfg.encoder_channels, patches=patches)
   if acfg.obs_bound == "ba":
     per_frame *= DECODER_FACTOR
   return int(cfg.batch_size * cfg.seq_len * per_frame)

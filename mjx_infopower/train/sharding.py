@@ -7,8 +7,9 @@ there is no cross-device communication (seeds are independent) whatever the body
 `jit` with these shardings, XLA's partitioner had to split the vmapped program itself, and ops
 that index the seed axis (the looped convs of `conv_impl="seedloop"`, the grouped convs of
 `"lax"`) came out with all-gathers, all-to-alls and collective permutes (twenty-seventh session,
-2 forced CPU devices; tests/test_sharding.py checks the compiled program has none). Over several hosts, `jax.distributed.initialize` makes `jax.devices()` global and
-the same mesh spans all hosts (multi-controller JAX: every process runs this same program).
+2 forced CPU devices; tests/test_sharding.py checks the compiled program has none).
+Over several hosts, `jax.distributed.initialize` makes `jax.devices()` global and the same mesh
+spans all hosts (multi-controller JAX: every process runs this same program).
 """
 
 from __future__ import annotations
