@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from mjx_infopower.agents import behavior, bounds, config, dists, world_model
+from mjx_infopower.agents import behavior, bounds, config, dists, networks, world_model
 
 E = math.e
 
@@ -218,3 +218,18 @@ def test_nwj_stays_finite_for_huge_scores():
   x = jnp.array([-5.0, 29.0, 30.0, 31.0, 1e6])
   np.testing.assert_allclose(bounds.soft_cap(x, 30.0), [-5.0, 29.0, 30.0, 30 + np.log(2), 30 + np.log1p(1e6 - 30)],
                              rtol=1e-6)
+
+
+def test_critic_baseline_shifts_rows_only():
+  """b(z_i) moves row i by one constant: InfoNCE is unchanged, NWJ is not (and can use it)."""
+  feat, embed = jax.random.normal(jax.random.PRNGKey(0), (2, 6, 5))
+  plain, based = networks.BilinearCritic(4), networks.BilinearCritic(4, baseline_layers=2)
+  params = based.init(jax.random.PRNGKey(1), feat, embed)
+  s_plain = plain.apply({"params": {k: v for k, v in params["params"].items() if k != "baseline"}},
+                        feat, embed)
+  s_based = based.apply(params, feat, embed)
+  shift = np.asarray(s_based - s_plain)
+  np.testing.assert_allclose(shift, np.broadcast_to(shift[:, :1], shift.shape), atol=1e-5)
+  assert np.ptp(shift[:, 0]) > 1e-3                      # a different constant per row
+  assert float(bounds.infonce(s_based)) == pytest.approx(float(bounds.infonce(s_plain)), abs=1e-5)
+  assert abs(float(bounds.nwj(s_based)) - float(bounds.nwj(s_plain))) > 1e-4

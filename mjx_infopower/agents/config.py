@@ -73,6 +73,8 @@ class AgentConfig:
   units: int = 300          # "all other models: three dense layers of 300 with ELU"
   layers: int = 3
   critic_dim: int = 200     # bilinear critic: z_hat^T W z with W critic_dim x critic_dim
+  critic_baseline_layers: int = 0   # > 0: + b(z), an MLP of the latent (networks.BilinearCritic);
+                                    # 0 = the paper's bilinear critic
   min_std: float = 0.1      # RSSM stochastic std floor (Dreamer)
   inverse_std: float = 1.0  # std of the inverse-dynamics Gaussian q(a_{t-1}|z_t,z_{t-1}): fixed at 1
                             # like Dreamer's reward head; 0 = learned, floored at inverse_min_std
@@ -139,6 +141,8 @@ class AgentConfig:
       raise ValueError("obs_bound='none' without empowerment_repr leaves no representation loss")
     if self.empowerment_policy and not self.empowerment_repr:
       raise ValueError("empowerment_policy needs the inverse model, i.e. empowerment_repr=True")
+    if self.critic_baseline_layers < 0:
+      raise ValueError(f"critic_baseline_layers must be >= 0, got {self.critic_baseline_layers}")
     if self.inverse_std < 0:
       raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
     for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",

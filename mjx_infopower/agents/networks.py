@@ -125,9 +125,16 @@ class BilinearCritic(nn.Module):
   z_hat_j = Dense(dim)(encoder embedding of o_j); z_i = Dense(dim)(latent feature [stoch, deter]
   of step i), a learned 200-d projection of the 230-d feature so W is the paper's 200x200.
   Returns the score matrix S[i, j] (f32) over all N = B*T pairs: positives on the diagonal.
+
+  `baseline_layers` > 0 adds b(z_i), an MLP of the latent (that many ELU layers of `dim`), to
+  row i: f(z_i, o_j) = z_hat_j^T W z_i + b(z_i). InfoNCE is blind to it (a per-row constant
+  cancels in its softmax); NWJ is not: its optimal critic is 1 + log p(o|z)/p(o) exactly, whose
+  per-row level a bilinear form reaches only linearly in z. It is the learned baseline of Poole
+  et al.'s TUBA bound (eq. 9 there, a(z) = e^{1 - b(z)}), so NWJ stays a lower bound with it.
   """
   dim: int = 200
   dtype: Dtype = jnp.float32
+  baseline_layers: int = 0
 
   @nn.compact
   def __call__(self, feat, embed):
@@ -137,7 +144,11 @@ class BilinearCritic(nn.Module):
     z_hat = nn.Dense(self.dim, dtype=self.dtype, name="obs_proj")(embed.astype(self.dtype))
     w = self.param("W", nn.initializers.lecun_normal(), (self.dim, self.dim), jnp.float32)
     z, z_hat = z.astype(jnp.float32), z_hat.astype(jnp.float32)
-    return z @ w.T @ z_hat.T   # S[i, j] = z_hat_j^T W z_i
+    scores = z @ w.T @ z_hat.T   # S[i, j] = z_hat_j^T W z_i
+    if self.baseline_layers:
+      b = MLP(1, self.dim, self.baseline_layers, dtype=self.dtype, name="baseline")(feat)
+      scores = scores + b.astype(jnp.float32)   # [N, 1]: b(z_i) on row i
+    return scores
 
 
 class GaussianHead(nn.Module):

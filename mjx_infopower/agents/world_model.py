@@ -64,7 +64,8 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
       inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
                                      fixed_std=cfg.inverse_std,
                                      **mlp) if cfg.empowerment_repr else None),
-      critic=(networks.BilinearCritic(cfg.critic_dim, dtype=dt)
+      critic=(networks.BilinearCritic(cfg.critic_dim, dtype=dt,
+                                      baseline_layers=cfg.critic_baseline_layers)
               if cfg.obs_bound in ("nwj", "nce") else None),
       decoder=(networks.Decoder(tuple(obs_shape[:2]), tuple(cfg.encoder_channels),
                                 cfg.encoder_kernel, dtype=dt, conv_impl=conv_impl)
