@@ -263,6 +263,8 @@ def test_fused_kernel_unrolled_equals_rolled():
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   with pytest.raises(ValueError, match="kernel_unroll"):   # the env's option reaches the renderer
     envs.make("cartpole-balance", render_impl="xla", render_kernel_unroll=False)
+  # with "auto" one config serves both backends: moot where it picks XLA (CPU), applied on a GPU
+  assert render.make_renderer(m, kernel_unroll=False).impl == render.resolve_impl("auto")
 
 
 @pytest.mark.parametrize("unroll", [True, False])

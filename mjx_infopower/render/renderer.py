@@ -341,12 +341,14 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   (kernels/render_fused.py). Both kernels are Triton on GPU and Pallas' slow interpreter
   elsewhere (CPU use is for tests); no culling with them. kernel_unroll ("fused" only): inline
   every primitive's test in the kernel (`render_fused.render`'s unroll; None: on a GPU, rolled
-  loops in the interpreter); a rolled kernel is smaller for Triton to compile.
+  loops in the interpreter); a rolled kernel is smaller for Triton to compile. With impl="auto"
+  it applies where "auto" picks the kernel and is ignored where it picks the XLA renderer, so
+  one config serves GPU and CPU.
   All static (fix the program).
   """
   if impl not in IMPLS:
     raise ValueError(f"render.make_renderer: impl must be one of {IMPLS}, got {impl!r}")
-  impl = resolve_impl(impl, cull, loop)
+  requested, impl = impl, resolve_impl(impl, cull, loop)
   if impl != "xla" and cull:
     raise ValueError(f"render.make_renderer: cull=True needs impl='xla' (the {impl} kernel tests "
                      "every primitive per ray block itself)")
@@ -368,7 +370,9 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   if loop and (cull or impl != "xla"):
     raise ValueError("render.make_renderer: loop=True needs impl='xla' and cull=False")
   if kernel_unroll is not None and impl != "fused":
-    raise ValueError(f"render.make_renderer: kernel_unroll is for impl='fused', not {impl!r}")
+    if requested != "auto":
+      raise ValueError(f"render.make_renderer: kernel_unroll is for impl='fused', not {impl!r}")
+    kernel_unroll = None   # "auto" chose the XLA renderer here (CPU): nothing to unroll
   lights = scene_lib.make_lights(mj_model)
   rays_cam = camera_rays(float(mj_model.cam_fovy[camera]), height, width)   # [P, 3]
   znear = float(mj_model.vis.map.znear * mj_model.stat.extent)
