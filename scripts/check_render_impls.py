@@ -29,6 +29,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from bench_env import render_options  # noqa: E402
 from bench_render import posed_batch  # noqa: E402
 from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower import render  # noqa: E402
@@ -64,7 +65,8 @@ def main():
     print("no CPU backend (JAX_PLATFORMS): the xla@cpu reference column is left out", flush=True)
   frames, times = {}, {}
   for impl in args.impls.split(","):
-    kw = {"impl": "fused", "kernel_unroll": False} if impl == "fused-rolled" else {"impl": impl}
+    # envs.make's render_* keywords are make_renderer's with a prefix
+    kw = {k.removeprefix("render_"): v for k, v in render_options(impl).items()}
     r = render.make_renderer(m, camera=camera, cull=False, shadows=bool(args.shadows), **kw)
     fn = jax.jit(jax.vmap(lambda f, r=r: r.render(template.replace(**f))))
     t0 = time.perf_counter()

@@ -130,7 +130,7 @@ class BilinearCritic(nn.Module):
   row i: f(z_i, o_j) = z_hat_j^T W z_i + b(z_i). InfoNCE is blind to it (a per-row constant
   cancels in its softmax); NWJ is not: its optimal critic is 1 + log p(o|z)/p(o) exactly, whose
   per-row level a bilinear form reaches only linearly in z. It is the learned baseline of Poole
-  et al.'s TUBA bound (eq. 9 there, a(z) = e^{1 - b(z)}), so NWJ stays a lower bound with it.
+  et al.'s TUBA bound (with a(z) = e^{1 - b(z)}), so NWJ stays a lower bound with it.
   """
   dim: int = 200
   dtype: Dtype = jnp.float32

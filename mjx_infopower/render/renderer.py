@@ -369,10 +369,9 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
     loop = on_cpu and not cull
   if loop and (cull or impl != "xla"):
     raise ValueError("render.make_renderer: loop=True needs impl='xla' and cull=False")
-  if kernel_unroll is not None and impl != "fused":
-    if requested != "auto":
-      raise ValueError(f"render.make_renderer: kernel_unroll is for impl='fused', not {impl!r}")
-    kernel_unroll = None   # "auto" chose the XLA renderer here (CPU): nothing to unroll
+  if kernel_unroll is not None and impl != "fused" and requested != "auto":
+    # (where "auto" chose the XLA renderer, the CPU, there is nothing to unroll: ignored)
+    raise ValueError(f"render.make_renderer: kernel_unroll is for impl='fused', not {impl!r}")
   lights = scene_lib.make_lights(mj_model)
   rays_cam = camera_rays(float(mj_model.cam_fovy[camera]), height, width)   # [P, 3]
   znear = float(mj_model.vis.map.znear * mj_model.stat.extent)
