@@ -233,3 +233,23 @@ def test_critic_baseline_shifts_rows_only():
   assert np.ptp(shift[:, 0]) > 1e-3                      # a different constant per row
   assert float(bounds.infonce(s_based)) == pytest.approx(float(bounds.infonce(s_plain)), abs=1e-5)
   assert abs(float(bounds.nwj(s_based)) - float(bounds.nwj(s_plain))) > 1e-4
+
+
+def test_negative_window_drops_same_sequence_neighbours():
+  """B = 2 sequences of T = 2 (rows 0, 1 | 2, 3), window 1: each row's only negatives are the
+  other sequence's two frames. S = 2 I, so the negatives all score 0:
+    NWJ = mean diag - e^{-1} mean_neg e^0 = 2 - 1/e (the same-sequence 5s are not counted);
+    InfoNCE = mean_i [2 - log(e^2 + 2)] + log 3 (positive + 2 negatives per row)."""
+  s = 2.0 * jnp.eye(4)
+  s = s.at[0, 1].set(5.0).at[1, 0].set(5.0).at[2, 3].set(5.0).at[3, 2].set(5.0)
+  ex = bounds.same_sequence_window(2, 2, 1)
+  np.testing.assert_array_equal(ex, np.kron(np.eye(2), np.ones((2, 2))).astype(bool))
+  assert float(bounds.nwj(s, exclude=ex)) == pytest.approx(2 - 1 / E, 1e-5)
+  assert float(bounds.infonce(s, exclude=ex)) == pytest.approx(2 - math.log(E**2 + 2) + math.log(3), 1e-5)
+  # window 0 excludes only the diagonal: the plain bounds
+  rnd = jax.random.normal(jax.random.PRNGKey(0), (6, 6))
+  ex0 = bounds.same_sequence_window(2, 3, 0)
+  assert float(bounds.nwj(rnd, exclude=ex0)) == pytest.approx(float(bounds.nwj(rnd)), abs=1e-6)
+  assert float(bounds.infonce(rnd, exclude=ex0)) == pytest.approx(float(bounds.infonce(rnd)), abs=1e-6)
+  with pytest.raises(ValueError, match="no negatives"):
+    bounds.same_sequence_window(1, 4, 3)

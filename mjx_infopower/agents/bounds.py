@@ -40,8 +40,29 @@ def soft_cap(scores, cap: float):
   return jnp.minimum(scores, cap) + jnp.log1p(jnp.maximum(scores - cap, 0.0))
 
 
-def nwj(scores, cap: float = NWJ_SCORE_CAP):
+def same_sequence_window(B: int, T: int, window: int):
+  """[B*T, B*T] bool, True where two steps of the flattened B x T batch lie in the same sequence
+  within `window` steps of each other (the diagonal included): the pairs negative_window leaves
+  out of the negatives. window = 0 gives the identity."""
+  if B == 1 and window >= T - 1:
+    raise ValueError(f"negative_window={window} leaves no negatives in a batch of 1 x {T}")
+  seq = jnp.repeat(jnp.arange(B), T)
+  t = jnp.tile(jnp.arange(T), B)
+  return (seq[:, None] == seq[None, :]) & (jnp.abs(t[:, None] - t[None, :]) <= window)
+
+
+def _negatives(n, exclude):
+  """Off-diagonal pairs that count as negatives: all of them, or those outside `exclude`."""
+  neg = ~jnp.eye(n, dtype=bool)
+  return neg if exclude is None else neg & ~exclude
+
+
+def nwj(scores, cap: float = NWJ_SCORE_CAP, exclude=None):
   """NWJ estimate (nats per sample): mean_i f_ii - e^{-1} mean_{i != j} exp(f_ij), f = soft_cap(S).
+
+  `exclude` ([N, N] bool, e.g. same_sequence_window) drops pairs from the negatives' mean; the
+  marginal is then sampled from the remaining pairs only (a heuristic: neighbouring frames of one
+  sequence are near-duplicates of the positive, not draws from p(o)).
 
   The off-diagonal mean is formed with a log-sum-exp. Raw exp(S) overflows float32 for one
   off-diagonal score above ~104 at N = 2500 (-inf estimate and gradient), and the squared
@@ -52,17 +73,22 @@ def nwj(scores, cap: float = NWJ_SCORE_CAP):
   """
   s = soft_cap(_check_scores(scores), cap)
   n = s.shape[0]
-  eye = jnp.eye(n, dtype=bool)
+  neg = _negatives(n, exclude)
   joint = jnp.mean(jnp.diagonal(s))
-  log_marg = jax.nn.logsumexp(jnp.where(eye, -jnp.inf, s)) - jnp.log(n * (n - 1.0))
+  log_marg = jax.nn.logsumexp(jnp.where(neg, s, -jnp.inf)) - jnp.log(jnp.sum(neg))
   return joint - jnp.exp(log_marg - 1.0)
 
 
-def infonce(scores):
-  """InfoNCE estimate (nats per sample): mean_i [S_ii - logsumexp_j S_ij] + log N, <= log N."""
+def infonce(scores, exclude=None):
+  """InfoNCE estimate (nats per sample): mean_i [S_ii - logsumexp_j S_ij] + log N, <= log N.
+
+  With `exclude`, row i's sum runs over the positive and its own negatives, n_i of them in all,
+  and log N becomes log n_i."""
   s = _check_scores(scores)
   n = s.shape[0]
-  return jnp.mean(jnp.diagonal(s) - jax.nn.logsumexp(s, axis=1)) + jnp.log(float(n))
+  keep = _negatives(n, exclude) | jnp.eye(n, dtype=bool)
+  lse = jax.nn.logsumexp(jnp.where(keep, s, -jnp.inf), axis=1)
+  return jnp.mean(jnp.diagonal(s) - lse + jnp.log(jnp.sum(keep, axis=1).astype(jnp.float32)))
 
 
 def ba_log_likelihood(target, mean):

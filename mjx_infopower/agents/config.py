@@ -75,6 +75,9 @@ class AgentConfig:
   critic_dim: int = 200     # bilinear critic: z_hat^T W z with W critic_dim x critic_dim
   critic_baseline_layers: int = 0   # > 0: + b(z), an MLP of the latent (networks.BilinearCritic);
                                     # 0 = the paper's bilinear critic
+  negative_window: int = 0  # > 0: frames of the positive's own sequence within this many steps
+                            # are not negatives (bounds.same_sequence_window); 0 = the paper's
+                            # every other observation of the B x T batch
   min_std: float = 0.1      # RSSM stochastic std floor (Dreamer)
   inverse_std: float = 1.0  # std of the inverse-dynamics Gaussian q(a_{t-1}|z_t,z_{t-1}): fixed at 1
                             # like Dreamer's reward head; 0 = learned, floored at inverse_min_std
@@ -143,6 +146,8 @@ class AgentConfig:
       raise ValueError("empowerment_policy needs the inverse model, i.e. empowerment_repr=True")
     if self.critic_baseline_layers < 0:
       raise ValueError(f"critic_baseline_layers must be >= 0, got {self.critic_baseline_layers}")
+    if self.negative_window < 0:
+      raise ValueError(f"negative_window must be >= 0, got {self.negative_window}")
     if self.inverse_std < 0:
       raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
     for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",

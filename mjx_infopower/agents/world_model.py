@@ -157,7 +157,10 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
     with jax.named_scope("obs_bound"):
       scores = nets.critic.apply(model_params["critic"], feat.reshape(B * T, -1),
                                  embed.reshape(B * T, -1))
-      i_step = bounds.nwj(scores) if cfg.obs_bound == "nwj" else bounds.infonce(scores)
+      exclude = (bounds.same_sequence_window(B, T, cfg.negative_window)
+                 if cfg.negative_window else None)
+      i_step = (bounds.nwj(scores, exclude=exclude) if cfg.obs_bound == "nwj"
+                else bounds.infonce(scores, exclude=exclude))
   elif cfg.obs_bound == "ba":
     with jax.named_scope("decoder"):
       recon = nets.decoder.apply(model_params["decoder"], feat)
