@@ -73,7 +73,7 @@ def update_flops(variant, args, overrides) -> float:
                                               args.image, args.action_size))
   cost = jax.jit(agent.update).lower(ts, batch, jax.random.PRNGKey(2)).cost_analysis()
   cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-  return float(cost.get("flops", float("nan")))
+  return float((cost or {}).get("flops", float("nan")))   # None on some backends (jax 0.11 CUDA)
 
 
 def bench_one(variant, dtype, seeds, args, overrides):
@@ -141,7 +141,7 @@ def main(argv=None):
   print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "
         f"B={args.batch} T={args.length} H={args.horizon} {args.image}x{args.image}, "
         f"{args.inner} updates per call")
-  header = f"{'variant':24s} {'dtype':9s} {'seeds':>6s} {'upd/s':>9s} {'seed-upd/s':>11s} " \
+  header = f"{'variant':32s} {'dtype':9s} {'seeds':>6s} {'upd/s':>9s} {'seed-upd/s':>11s} " \
            f"{'ms/upd':>8s} {'compile s':>9s} {'TFLOP/s':>8s}"
   print(header + "\n" + "-" * len(header))
   meta = {"device": device.device_kind, "platform": device.platform, "jax": jax.__version__,
@@ -153,16 +153,17 @@ def main(argv=None):
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
                            args.dtypes.split(","), configs)
   for variant, impl, dtype, s in grid:
-    impl = agents_config.resolve_conv_impl(impl)
     r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
-    r["conv_impl"] = impl
+    enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
+    impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
+    r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
     if not args.no_flops and variant not in flops:
       flops[variant] = update_flops(variant, args, overrides)
     r["flops_per_seed_update"] = flops.get(variant, float("nan"))
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    print(f"{variant[:16] + ':' + impl[:8]:24s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+    print(f"{variant[:16] + ':' + impl[:15]:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
           f"{r['tflops_per_s']:8.2f}", flush=True)
     with open(args.out, "w") as f:   # after every row: a run cut by a time limit keeps its rows

@@ -195,15 +195,21 @@ def test_patch_conv_transpose_bad_form_is_an_error():
 
 
 def test_auto_conv_impl_is_seedloop_on_gpu_only(monkeypatch):
-  """conv_impl="auto" (the default): the patch matmuls on the CPU, the seed-looped library convs
-  on a GPU (measured fastest there at one seed and at 8); an explicit name stays as it is."""
+  """conv_impl="auto" (the default): the patch matmuls on the CPU; on a GPU the seed-looped library
+  convs for the encoder (measured fastest there at one seed and at 8) and the patches for the
+  decoder (measured 3.4x faster than its seed loop); an explicit name stays as it is."""
   from mjx_infopower.agents import config as agents_config  # pylint: disable=g-import-not-at-top
   assert agents_config.AgentConfig().conv_impl == "auto"
   monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
   assert agents_config.resolve_conv_impl("auto") == "patches"
   monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
   assert agents_config.resolve_conv_impl("auto") == "seedloop"
+  assert agents_config.resolve_conv_impl("auto", "decoder") == "patches"
   for impl in ("patches", "s2d", "seedloop", "lax"):
     assert agents_config.resolve_conv_impl(impl) == impl
+    assert agents_config.resolve_conv_impl(impl, "decoder") == impl
+  from mjx_infopower.agents import world_model  # pylint: disable=g-import-not-at-top
+  nets = world_model.build(agents_config.load("dreamer"), (64, 64, 3), 2)   # as a GPU builds it
+  assert (nets.encoder.conv_impl, nets.decoder.conv_impl) == ("seedloop", "patches")
   with pytest.raises(ValueError, match="conv_impl"):
     agents_config.AgentConfig(conv_impl="cudnn")

@@ -47,16 +47,22 @@ DTYPES = ("float32", "bfloat16")
 CONV_IMPLS = ("auto", "patches", "s2d", "seedloop", "lax")
 
 
-def resolve_conv_impl(impl: str) -> str:
-  """The conv form "auto" stands for: "seedloop" on a GPU, where it measured fastest (NVIDIA H200,
-  infopower-nwj f32: 97.6 seed-updates/s at 8 seeds against the patches' 69.7, and cuDNN's convs
-  57.1 updates/s at one seed against 43.6; BENCHMARKS.md, twenty-seventh session), "patches"
-  elsewhere (on the CPU seedloop was 1.3x slower under vmap). Speed only: every form computes
+def resolve_conv_impl(impl: str, part: str = "encoder") -> str:
+  """The conv form "auto" stands for, for the encoder's convs (`part="encoder"`) or the decoder's
+  transposed convs (`part="decoder"`). On a GPU the encoder's is "seedloop", where it measured
+  fastest (NVIDIA H200, infopower-nwj f32: 97.6 seed-updates/s at 8 seeds against the patches'
+  69.7, and cuDNN's convs 57.1 updates/s at one seed against 43.6; BENCHMARKS.md, twenty-seventh
+  session), and the decoder's "patches": dreamer at 4 seeds took 339 ms per update with both in
+  the seed loop against 99.7 ms with both as patches (H200, twenty-ninth session). Elsewhere both
+  are "patches" (on the CPU seedloop was 1.3x slower under vmap). Speed only: every form computes
   nn.Conv's values (tests/test_conv.py)."""
+  if part not in ("encoder", "decoder"):
+    raise ValueError(f"part must be 'encoder' or 'decoder', got {part!r}")
   if impl != "auto":
     return impl
   import jax  # pylint: disable=g-import-not-at-top  (the config module stays jax-free to import)
-  return "seedloop" if jax.default_backend() == "gpu" else "patches"
+  gpu = jax.default_backend() == "gpu"
+  return "seedloop" if gpu and part == "encoder" else "patches"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,7 +131,8 @@ class AgentConfig:
   compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
   scan_unroll: int = 1            # lax.scan unroll of the time / imagination loops (speed only)
   conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
-                                  # (resolve_conv_impl: seedloop on a GPU, patches elsewhere) |
+                                  # (resolve_conv_impl: on a GPU the encoder's seedloop and the
+                                  # decoder's patches, patches elsewhere) |
                                   # "patches" (slices + matmul, fast under seed vmap on the CPU;
                                   # agents/conv.py) | "s2d" (the encoder's patches from
                                   # contiguous space-to-depth slices, decoder as "patches") |

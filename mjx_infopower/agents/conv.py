@@ -19,8 +19,10 @@ stride^2 output phases, one matmul with the kernel and weight-free shifts and su
 rule that loops over the seeds' weights instead of grouping them (`seedloop_conv`, both
 directions of the conv and its gradients; `conv_impl="seedloop"`).
 
-The default, `conv_impl="auto"` (`config.resolve_conv_impl`), is the seed loop on a GPU (on an
-H200 it beat the patches by 40% at 8 seeds) and the patches on the CPU.
+The default, `conv_impl="auto"` (`config.resolve_conv_impl`), is the seed loop for the encoder on
+a GPU (on an H200 it beat the patches by 40% at 8 seeds), the patches for the decoder there (the
+seed-looped transposed convs made dreamer's update 3.4x slower at 4 seeds), and the patches for
+both on the CPU.
 """
 
 from __future__ import annotations

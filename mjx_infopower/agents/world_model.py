@@ -55,10 +55,9 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
   networks.encoder_output_size(obs_shape[:2], cfg.encoder_channels, cfg.encoder_kernel)
   dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
   mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt)
-  conv_impl = config_lib.resolve_conv_impl(cfg.conv_impl)
   return Nets(
       encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt,
-                               conv_impl=conv_impl),
+                               conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl)),
       rssm=rssm.RSSM(cfg.deter, cfg.stoch, cfg.rssm_hidden, cfg.min_std, dtype=dt),
       reward=networks.MLP(1, **mlp),
       inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
@@ -68,7 +67,8 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
                                       baseline_layers=cfg.critic_baseline_layers)
               if cfg.obs_bound in ("nwj", "nce") else None),
       decoder=(networks.Decoder(tuple(obs_shape[:2]), tuple(cfg.encoder_channels),
-                                cfg.encoder_kernel, dtype=dt, conv_impl=conv_impl)
+                                cfg.encoder_kernel, dtype=dt,
+                                conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl, "decoder"))
                if cfg.obs_bound == "ba" else None),
       actor=networks.Actor(action_size, init_std=cfg.actor_init_std, min_std=cfg.actor_min_std,
                            **mlp),

@@ -121,10 +121,12 @@ def update_activation_bytes(cfg) -> int:
   """One seed's update temporaries (the calibrated estimate of the module docstring)."""
   from mjx_infopower.agents import config as agents_config
   acfg = agents_config.load(cfg.variant, dict(cfg.agent))
-  patches = agents_config.resolve_conv_impl(acfg.conv_impl) == "patches"
-  per_frame = UPDATE_COPIES * 4 * conv_floats(cfg.image_size, acfg.encoder_channels, patches=patches)
-  if acfg.obs_bound == "ba":
-    per_frame *= DECODER_FACTOR
+  def convs(part):   # float32 bytes per frame of the stack in the form "auto" picks for `part`
+    patches = agents_config.resolve_conv_impl(acfg.conv_impl, part) in ("patches", "s2d")
+    return UPDATE_COPIES * 4 * conv_floats(cfg.image_size, acfg.encoder_channels, patches=patches)
+  per_frame = convs("encoder")
+  if acfg.obs_bound == "ba":   # the decoder's share, in its own form (the same as the encoder's
+    per_frame += (DECODER_FACTOR - 1.0) * convs("decoder")   # on the CPU: x DECODER_FACTOR)
   return int(cfg.batch_size * cfg.seq_len * per_frame)
 
 
