@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
-# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = the issue 3
-# figures of the default conv form in one call, 6 = the rest of 3 after it, 7 = the rest of issue 2
+# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = dreamer's
+# update with the default conv forms (~1 min), 6 = the rest of issue 3, 7 = the rest of issue 2
 # after 1, 8 = walker collection latency with CUDA graphs) with carry [".whl", ".gpu_extra"] (.whl
 # from ../shared/device/wheels.sh, .gpu_extra from scripts/make_gpu_extra.sh; quadruped needs the
 # latter). Results land in $OUT (JSON per script, rows written as they are measured, and the
@@ -75,21 +75,12 @@ case "${1:-1}" in
     --out "$OUT/train_bf16_u5.json"
   ;;
 5)
-  # The new default conv form (conv_impl="auto" = seedloop on a GPU; twenty-seventh session,
-  # H200 f32: 57.1 upd/s at one seed with cuDNN's convs, 97.6 seed-upd/s at 8 seeds) against the
-  # issue 3 targets (100 upd/s at one seed, 400 seed-upd/s at 8 or 16): f32 and bf16 at one seed
-  # and 8 and 16 seeds, then bf16 + scan unroll 5. Predictions: f32 one seed ~57 (= lax), bf16
-  # 12-20% above f32, unroll 5 another ~17% at one seed; 16 seeds <= 1.2x 8 seeds' aggregate.
-  timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes float32,bfloat16 \
-    --seeds 8,16 --out "$OUT/agent_auto.json"
-  timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
-    --unroll 5 --out "$OUT/agent_auto_bf16_u5.json"
-  # dreamer's decoder under seedloop is cuDNN's transposed conv looped over seeds: before its
-  # learning run (twenty-fifth session, patches: 110 ms at 4 seeds on an H100), prediction: not
-  # slower than the patches
+  # Measured in the twenty-ninth session (H200): the seedloop default at 1, 8, 16 seeds in f32 and
+  # bf16, bf16 + unroll 5, dreamer patches against seedloop (seedloop 3.4x slower: 339 vs 99.7 ms
+  # at 4 seeds). What it left: dreamer with the new "auto" (encoder seedloop, decoder patches)
+  # beside the patches, before dreamer's 100k run. Prediction: auto at most the patches' time.
   timeout 150 python3 scripts/bench_agent.py --variants dreamer --dtypes float32 --seeds 4 \
-    --no-single --conv-impl patches,seedloop --out "$OUT/agent_dreamer_s4.json"
-  kernel_tests 60 "fused_lowers or auto_impl or fused_env_step"
+    --no-single --conv-impl auto,patches --out "$OUT/agent_dreamer_s4_auto.json"
   ;;
 6)
   # the rest of 3 after 5: where the default's update spends its time at 8 seeds (a device trace
