@@ -74,8 +74,9 @@ def nwj(scores, cap: float = NWJ_SCORE_CAP, exclude=None):
   s = soft_cap(_check_scores(scores), cap)
   n = s.shape[0]
   neg = _negatives(n, exclude)
+  count = n * (n - 1.0) if exclude is None else jnp.sum(neg)
   joint = jnp.mean(jnp.diagonal(s))
-  log_marg = jax.nn.logsumexp(jnp.where(neg, s, -jnp.inf)) - jnp.log(jnp.sum(neg))
+  log_marg = jax.nn.logsumexp(jnp.where(neg, s, -jnp.inf)) - jnp.log(count)
   return joint - jnp.exp(log_marg - 1.0)
 
 
@@ -86,6 +87,8 @@ def infonce(scores, exclude=None):
   and log N becomes log n_i."""
   s = _check_scores(scores)
   n = s.shape[0]
+  if exclude is None:
+    return jnp.mean(jnp.diagonal(s) - jax.nn.logsumexp(s, axis=1)) + jnp.log(float(n))
   keep = _negatives(n, exclude) | jnp.eye(n, dtype=bool)
   lse = jax.nn.logsumexp(jnp.where(keep, s, -jnp.inf), axis=1)
   return jnp.mean(jnp.diagonal(s) - lse + jnp.log(jnp.sum(keep, axis=1).astype(jnp.float32)))
