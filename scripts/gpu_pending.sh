@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = dreamer's
-# update with the default conv forms (~1 min), 6 = the rest of issue 3, 7 = the rest of issue 2
-# after 1, 8 = walker collection latency with CUDA graphs) with carry [".whl", ".gpu_extra"] (.whl
+# update with the default conv forms and one seed's longer scan unrolls (~4 min), 6 = the rest of
+# issue 3, 7 = the rest of issue 2 after 1, 8 = walker collection latency with CUDA graphs) with carry [".whl", ".gpu_extra"] (.whl
 # from ../shared/device/wheels.sh, .gpu_extra from scripts/make_gpu_extra.sh; quadruped needs the
 # latter). Results land in $OUT (JSON per script, rows written as they are measured, and the
 # console in $OUT/pending.log), so a call cut by its time
@@ -81,6 +81,13 @@ case "${1:-1}" in
   # beside the patches, before dreamer's 100k run. Prediction: auto at most the patches' time.
   timeout 150 python3 scripts/bench_agent.py --variants dreamer --dtypes float32 --seeds 4 \
     --no-single --conv-impl auto,patches --out "$OUT/agent_dreamer_s4_auto.json"
+  # The one-seed target (100 upd/s): bf16 + scan unroll 5 reached 83.5 (H200), +30% over unroll 1,
+  # so the loops' per-step overhead is a large share at one seed. Longer unrolls, one seed.
+  # Prediction: unroll 15 ~90 upd/s; 50 (the whole time loop) no slower than 15, compile >= 40 s.
+  for u in 15 50; do
+    timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 0 \
+      --iters 30 --unroll $u --out "$OUT/agent_bf16_s1_u$u.json"
+  done
   ;;
 6)
   # the rest of 3 after 5: where the default's update spends its time at 8 seeds (a device trace
