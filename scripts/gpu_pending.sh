@@ -2,11 +2,11 @@
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = dreamer's
 # update with the default conv forms and one seed's longer scan unrolls (~4 min), 6 = the rest of
-# issue 3, 7 = the rest of issue 2 after 1, 8 = walker collection latency with CUDA graphs) with carry [".whl", ".gpu_extra"] (.whl
-# from ../shared/device/wheels.sh, .gpu_extra from scripts/make_gpu_extra.sh; quadruped needs the
-# latter). Results land in $OUT (JSON per script, rows written as they are measured, and the
-# console in $OUT/pending.log), so a call cut by its time
-# limit still returns what it measured. Each step has its own limit so one slow step cannot eat the
+# issue 3, 7 = the rest of issue 2 after 1, 8 = walker collection latency with CUDA graphs) with
+# carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
+# scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
+# rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
+# time limit still returns what it measured. Each step has its own limit so one slow step cannot eat the
 # call. Order = value per second of device time. Issue 2's table: batch sizes 1, 64, 1024, 8192 for
 # cartpole-balance_sparse, walker-walk, cheetah-run, quadruped-walk; physics, + render, + composite.
 set -u
