@@ -7,8 +7,9 @@
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
 # time limit still returns what it measured. Each step has its own limit so one slow step cannot
-# eat the call. Order = value per second of device time. Issue 2's table: batch sizes 1, 64, 1024, 8192 for
-# cartpole-balance_sparse, walker-walk, cheetah-run, quadruped-walk; physics, + render, + composite.
+# eat the call. Order = value per second of device time. Issue 2's table: batch sizes 1, 64,
+# 1024, 8192 for cartpole-balance_sparse, walker-walk, cheetah-run, quadruped-walk; physics,
+# + render, + composite.
 set -u
 source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
