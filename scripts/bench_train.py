@@ -33,27 +33,40 @@ from mjx_infopower.train import sharding  # noqa: E402
 PAPER_HOURS_PER_SEED = 4.0
 
 
-def _time(fn, state, repeats):
+def _report(name, first_s, t):
+  # each phase as it ends: a walker program compiles for minutes on a GPU, and a call cut by its
+  # time limit would otherwise show nothing (the thirtieth session's one-seed run: 290 s, blank)
+  print(f"  {name}: first call {first_s:.1f} s (compile + one run), median {np.median(t):.3f} s "
+        f"over {len(t)}", flush=True)
+
+
+def _time(fn, state, repeats, name):
+  t0 = time.perf_counter()
   state, m = fn(state)                    # warm-up (compile)
   jax.block_until_ready((state, m))
+  first = time.perf_counter() - t0
   t = []
   for _ in range(repeats):
     t0 = time.perf_counter()
     state, m = fn(state)
     jax.block_until_ready((state, m))
     t.append(time.perf_counter() - t0)
-  return state, float(np.median(t))
+  _report(name, first, t)
+  return state, float(np.median(t)), first
 
 
-def _time_eval(fn, state, repeats) -> float:
+def _time_eval(fn, state, repeats):
   """Median seconds of the eval program (all seeds' `eval_episodes` episodes + the metric)."""
+  t0 = time.perf_counter()
   jax.block_until_ready(fn(state))        # warm-up (compile)
+  first = time.perf_counter() - t0
   t = []
   for _ in range(repeats):
     t0 = time.perf_counter()
     jax.block_until_ready(fn(state))
     t.append(time.perf_counter() - t0)
-  return float(np.median(t))
+  _report("eval", first, t)
+  return float(np.median(t)), first
 
 
 def bench(cfg, repeats, with_eval: bool = True):
@@ -67,9 +80,10 @@ def bench(cfg, repeats, with_eval: bool = True):
   jit = lambda name, donate=False: sharding.jit_seeds_with_constants(ph[name], consts, mesh, donate=donate)
   state = jit("init")(sharding.put(program.seed_keys(cfg), sh),
                       sharding.put(program.per_seed_hparams(cfg), sh))
-  state, t_upd = _time(jit("updates", donate=True), state, repeats)
-  state, t_col = _time(jit("collect", donate=True), state, repeats)
-  t_eval = _time_eval(jit("eval"), state, repeats) if with_eval else 0.0
+  print(f"seeds {cfg.seeds}, {cfg.task} {cfg.variant} {cfg.distractor}:", flush=True)
+  state, t_upd, first_upd = _time(jit("updates", donate=True), state, repeats, "updates")
+  state, t_col, first_col = _time(jit("collect", donate=True), state, repeats, "collect")
+  t_eval, first_eval = _time_eval(jit("eval"), state, repeats) if with_eval else (0.0, 0.0)
   L = env.episode_length
   env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
   iters = cfg.num_iterations(L)
@@ -89,6 +103,7 @@ def bench(cfg, repeats, with_eval: bool = True):
       "updates_per_s_total": cfg.updates_per_iter * cfg.seeds / t_upd,
       "collect_fraction": t_col / (t_col + t_upd),
       "eval_s_per_call": t_eval, "evals": evals,
+      "first_call_s": {"updates": first_upd, "collect": first_col, "eval": first_eval},
       "eval_fraction": evals * t_eval / total_s,
       "env_steps": cfg.env_steps, "iterations": iters,
       "projected_minutes": total_s / 60,
