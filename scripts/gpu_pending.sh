@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
-# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 4; 5 = dreamer's
-# update with the default conv forms and one seed's longer scan unrolls (~4 min), 6 = the rest of
-# issue 3, 7 = the rest of issue 2 after 1, 8 = walker collection latency with CUDA graphs) with
+# call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
+# table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
+# 8-seed update's trace, attributed; 7 = the rest of issue 2 after 1) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -70,34 +70,35 @@ case "${1:-1}" in
 4)
   # Issue 4's throughput (1M env steps <= 30 min for one seed, <= 90 min for 8): the training
   # program's collection and updates timed apart and projected, with the fastest agent settings
-  # known (bf16 + scan unroll 5; the fifth session's f32 figure: 4 seeds 7.70 s per iteration)
-  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 8 \
+  # known (bf16 + scan unroll 5). One seed alone: the thirtieth session's call with seeds 1 and 8
+  # under a 290 s limit returned nothing (bench_train now prints each phase as it ends).
+  # Prediction (H100): updates 100 x 12.4 ms = 1.2 s, collection 500 agent steps x 11.5 ms = 5.8 s
+  # (walker's physics latency, the thirtieth session's B=4 row), so ~7 s per iteration and ~115 min
+  # per 1M env steps: the 30 min target missed, collection ~80% of the time.
+  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 2 --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' \
-    --out "$OUT/train_bf16_u5.json"
+    --out "$OUT/train_bf16_u5_s1.json"
   ;;
 5)
-  # Measured in the twenty-ninth session (H200): the seedloop default at 1, 8, 16 seeds in f32 and
-  # bf16, bf16 + unroll 5, dreamer patches against seedloop (seedloop 3.4x slower: 339 vs 99.7 ms
-  # at 4 seeds). What it left: dreamer with the new "auto" (encoder seedloop, decoder patches)
-  # beside the patches, before dreamer's 100k run. Prediction: auto at most the patches' time.
-  timeout 150 python3 scripts/bench_agent.py --variants dreamer --dtypes float32 --seeds 4 \
-    --no-single --conv-impl auto,patches --out "$OUT/agent_dreamer_s4_auto.json"
-  # The one-seed target (100 upd/s): bf16 + scan unroll 5 reached 83.5 (H200), +30% over unroll 1,
-  # so the loops' per-step overhead is a large share at one seed. Longer unrolls, one seed.
-  # Prediction: unroll 15 ~90 upd/s; 50 (the whole time loop) no slower than 15, compile >= 40 s.
-  for u in 15 50; do
-    timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 0 \
-      --iters 30 --unroll $u --out "$OUT/agent_bf16_s1_u$u.json"
-  done
+  # 4 at 8 seeds. Prediction (H100): updates 100 x ~65 ms = 6.5 s (H200: 57.5 ms), collection ~6 s
+  # (B=8 is as latency-bound as B=4), ~12.5 s per iteration, ~210 min per 1M for the 8 seeds
+  # together: the 90 min target missed.
+  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
+    --distractor natural --repeats 2 --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' \
+    --out "$OUT/train_bf16_u5_s8.json"
   ;;
 6)
-  # the rest of 3 after 5: where the default's update spends its time at 8 seeds (a device trace
-  # by kernel, seedloop convs), and the encoder alone in each form. The CUDA-graph while loops
-  # (--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL) are dropped: at one seed they changed
-  # nothing (43.3 vs 43.6 upd/s, H200, twenty-seventh session; predicted 10-30%).
-  timeout 200 python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
-    --conv-impl seedloop --out "$OUT/prof_s8_seedloop.json"
-  encoder_s8 150
+  # Where the 8-seed update's time goes. The thirtieth session's trace (f32, seedloop, H100: 94.95
+  # ms per update) put 31% under the encoder's scope and left 66% unattributed: XLA's default
+  # command buffers (CUDA graphs) name their kernels `command_buffer_NNN | ...`, without the
+  # scope. With command buffers off every kernel keeps its scope. Prediction: the update within
+  # 10% of 94.95 ms, and the world model's RSSM scan (observe) plus the imagination and behaviour
+  # scans >= 40 ms of the 62.7 unattributed. (Measured and dropped: dreamer's conv mix, 92.1 vs
+  # 109.5 ms; one seed's unroll 15/50, 83.7/83.2 upd/s; CUDA-graph while loops for walker's
+  # physics at B=4, 9-11% slower.)
+  XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 200 \
+    python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
+    --conv-impl seedloop --out "$OUT/prof_s8_seedloop_nocmdbuf.json"
   ;;
 7)
   # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
@@ -109,16 +110,5 @@ case "${1:-1}" in
   timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
   timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
   timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
-  ;;
-8)
-  # Collection latency, the floor of a walker run at few seeds (twenty-sixth session, H100: 11.5 ms
-  # per agent step at B=1, 20 MJX steps of ~0.58 ms, ~5.8 s of a ~13 s iteration): walker physics
-  # at B=4 (4 seeds, one env each) with and without XLA's while loops as CUDA-graph nodes (the
-  # solver's iterations are while loops). Prediction: the graphs cut it by 10-40%; on the agent
-  # they changed nothing, but the physics step is far more launch-bound.
-  for cb in "" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL"; do
-    XLA_FLAGS="${XLA_FLAGS:-} $cb" timeout 100 $B --tasks walker-walk --batch-sizes 4 --modes physics \
-      --out "$OUT/env_walker_b4${cb:+_cmdbuf}.json"
-  done
   ;;
 esac
