@@ -3,6 +3,7 @@ inits, updates and acts; updates lower the loss; lambda moves the right way; no 
 extremes; vmap over seeds equals separate runs; bf16 compute matches f32 within tolerance."""
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -247,6 +248,20 @@ def test_bad_inputs_raise_clear_errors():
     agents.make("infopower-nwj", (16, 16, 3), A)   # paper's 4-conv encoder needs >= 46 px
   with pytest.raises(ValueError, match="obs_bound"):
     agents.AgentConfig(obs_bound="mine")
+
+
+def test_options_a_variant_ignores_warn():
+  with pytest.warns(UserWarning, match=r"critic_baseline_layers=2 has no effect.*'nce'.*no gradient"):
+    agents.VARIANTS["infopower-nce"].replace(critic_baseline_layers=2)
+  with pytest.warns(UserWarning, match=r"critic_baseline_layers=2 has no effect.*'ba'.*no critic"):
+    agents.VARIANTS["dreamer"].replace(critic_baseline_layers=2)
+  with pytest.warns(UserWarning, match=r"negative_window=3 has no effect.*'none'"):
+    agents.VARIANTS["inverse-only"].replace(negative_window=3)
+  with warnings.catch_warnings():
+    warnings.simplefilter("error")   # the variants that use them stay silent
+    agents.VARIANTS["infopower-nwj"].replace(critic_baseline_layers=2, negative_window=3)
+    agents.VARIANTS["infopower-nce"].replace(negative_window=3)
+    agents.VARIANTS["c-dreamer"].replace(negative_window=3)
 
 
 def test_variants_match_the_paper_defaults():

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
+import warnings
 from typing import Optional
 
 OBS_BOUNDS = ("nwj", "nce", "ba", "none")
@@ -155,6 +156,16 @@ class AgentConfig:
       raise ValueError(f"critic_baseline_layers must be >= 0, got {self.critic_baseline_layers}")
     if self.negative_window < 0:
       raise ValueError(f"negative_window must be >= 0, got {self.negative_window}")
+    # options a variant's objective ignores: a warning, not an error, so one sweep can set them
+    # for every variant it runs
+    if self.critic_baseline_layers and self.obs_bound != "nwj":
+      why = ("InfoNCE cancels a per-row constant, so b(z) gets no gradient"
+             if self.obs_bound == "nce" else "this variant has no critic")
+      warnings.warn(f"critic_baseline_layers={self.critic_baseline_layers} has no effect with "
+                    f"obs_bound={self.obs_bound!r}: {why}", stacklevel=3)
+    if self.negative_window and self.obs_bound not in ("nwj", "nce"):
+      warnings.warn(f"negative_window={self.negative_window} has no effect with "
+                    f"obs_bound={self.obs_bound!r}: it has no contrastive negatives", stacklevel=3)
     if self.inverse_std < 0:
       raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
     for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",
