@@ -163,7 +163,7 @@ def summarize_trace(trace_dir, regions, top=40):
            if e.get("ph") == "M" and e.get("name") == "process_name"}
   dev_pids = {p for p, n in pname.items() if "GPU" in n or "TPU" in n}
   by_region, by_kernel = collections.Counter(), collections.Counter()
-  count, t_lo, t_hi = 0, float("inf"), 0.0
+  count, t_lo, t_hi, in_buffers = 0, float("inf"), 0.0, 0.0
   for e in events:
     args = e.get("args") or {}
     if e.get("ph") != "X" or "dur" not in e or "hlo_op" not in args:
@@ -177,6 +177,7 @@ def summarize_trace(trace_dir, regions, top=40):
     # the buffer and its name the fusion; cuBLAS / cuDNN kernels fall back to the buffer's region
     region = regions.get(e["name"]) or regions.get(op, "other")
     by_region[region] += e["dur"]
+    in_buffers += e["dur"] if op.startswith("command_buffer") else 0.0
     by_kernel[f"{op} | {e['name']}"[:90]] += e["dur"]
     count += 1
     t_lo, t_hi = min(t_lo, e["ts"]), max(t_hi, e["ts"] + e["dur"])
@@ -184,6 +185,7 @@ def summarize_trace(trace_dir, regions, top=40):
   return {"file": files[-1], "processes": sorted(pname.values()), "events": count,
           "busy_us": busy, "span_us": (t_hi - t_lo) if count else 0.0,
           "by_region_us": dict(by_region.most_common()),
+          "in_command_buffers_us": in_buffers,
           "top_kernels_us": dict(by_kernel.most_common(top))}
 
 
@@ -221,7 +223,8 @@ def main(argv=None):
         f"{'compile s':>9s} {'GFLOP':>9s} {'GB':>8s}")
   rows, last = [], None
   out = {"meta": {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__,
-                  "args": vars(args)}, "rows": rows}
+                  "args": vars(args), "xla_flags": os.environ.get("XLA_FLAGS", "")},
+         "rows": rows}
 
   def save():   # after every row: a call cut by its time limit keeps what it measured
     with open(args.out, "w") as f:
@@ -275,6 +278,11 @@ def main(argv=None):
             f"{summ['span_us'] / n / 1e3:.2f} ms span (on CPU: summed over threads)")
       for k, v in summ["by_region_us"].items():
         print(f"  {k:14s} {v / n / 1e3:8.2f} ms/update  {100 * v / max(summ['busy_us'], 1):5.1f}%")
+      share = summ["in_command_buffers_us"] / max(summ["busy_us"], 1)
+      if share > 0.25:   # the thirtieth session's 8-seed trace: 66% under no scope
+        print(f"  {100 * share:.0f}% of the busy time ran inside command buffers (CUDA graphs), "
+              "whose library kernels keep no scope; to attribute them, trace again with "
+              "XLA_FLAGS=--xla_gpu_enable_command_buffer=")
       print("  top kernels:")
       for k, v in list(summ["top_kernels_us"].items())[:25]:
         print(f"    {v / n / 1e3:8.2f} ms  {k}")
