@@ -2,7 +2,8 @@
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
-# 8-seed update's trace, attributed; 7 = the rest of issue 2 after 1) with
+# 8-seed update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
+# collected at once per iteration) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -110,5 +111,16 @@ case "${1:-1}" in
   timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
   timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
   timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
+  ;;
+8)
+  # 4 with K = 16 walker episodes collected in parallel per iteration and 16x the updates, so the
+  # paper's ratio (100 updates per 1,000 env steps) holds but the policy changes every 16 episodes
+  # instead of every one. At one seed the collection is latency-bound (B=4 runs at B=1's 11.5 ms
+  # per agent step), so K episodes cost about one. Prediction (H100): updates 1,600 x 12.4 ms =
+  # 19.8 s, collection ~6 s, ~26 s per 16,000 env steps, ~27 min per 1M: the 30 min target met at
+  # one seed, update-bound (1M env steps = 100k updates = 20.7 min at 12.4 ms).
+  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
+    --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
+    --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
   ;;
 esac
