@@ -119,6 +119,8 @@ case "${1:-1}" in
   # per agent step), so K episodes cost about one. Prediction (H100): updates 1,600 x 12.4 ms =
   # 19.8 s, collection ~6 s, ~26 s per 16,000 env steps, ~27 min per 1M: the 30 min target met at
   # one seed, update-bound (1M env steps = 100k updates = 20.7 min at 12.4 ms).
+  # Learning: on the CPU state-image check 4 episodes per iteration (4x the updates) scored 225
+  # against the default's 189 (5 seeds, thirtieth session), so the schedule is not ruled out.
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
     --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"

@@ -85,20 +85,24 @@ class CartpoleStateImage:
 
 
 def run(variant: str, seed: int, iters: int, overrides: dict, log=print,
-        env_name: str = "point-mass") -> list[float]:
-  """Eval returns after every 5th (cartpole: 3rd) iteration (and the last) of one seed."""
+        env_name: str = "point-mass", train_overrides: dict | None = None,
+        eval_every: int = 0) -> list[float]:
+  """Eval returns after every 5th (cartpole: 3rd; or `eval_every`th) iteration (and the last) of
+  one seed. `train_overrides` replace the TrainConfig fields set here (e.g. envs_per_seed)."""
   if env_name == "point-mass":
-    cfg = config.load("debug", image_size=16, env_steps=10**6, episode_steps=0, prefill_episodes=5,
-                      updates_per_iter=25, batch_size=16, seq_len=16, eval_every=10**6,
-                      sim_points=5, seeds=1, eval_episodes=4, seed=seed)
+    sizes = dict(image_size=16, env_steps=10**6, episode_steps=0, prefill_episodes=5,
+                 updates_per_iter=25, batch_size=16, seq_len=16, eval_every=10**6,
+                 sim_points=5, seeds=1, eval_episodes=4, seed=seed)
     env = eval_env = FakeEnv(image_size=16, episode_length=50, action_size=1)
     small, every = SMALL, 5
   else:
-    cfg = config.load("debug", image_size=16, replay_capacity=30_000, episode_steps=250,
-                      prefill_episodes=5, updates_per_iter=50, batch_size=16, seq_len=32,
-                      eval_every=10**7, sim_points=5, seeds=1, eval_episodes=2, seed=seed)
+    sizes = dict(image_size=16, replay_capacity=30_000, episode_steps=250,
+                 prefill_episodes=5, updates_per_iter=50, batch_size=16, seq_len=32,
+                 eval_every=10**7, sim_points=5, seeds=1, eval_episodes=2, seed=seed)
     env = eval_env = CartpoleStateImage(env_name)
     small, every = CARTPOLE_SMALL, 3
+  every = eval_every or every
+  cfg = config.load("debug", **{**sizes, **(train_overrides or {})})
   agent = agents.make(variant, obs_shape=(16, 16, 3), action_size=env.action_size,
                       **{**small, **overrides})
   init_fn, iteration_fn, eval_fn = program.make_train(cfg, env, eval_env, agent)
@@ -125,12 +129,19 @@ def main(argv=None):
   p.add_argument("--iters", type=int, default=30)
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="AgentConfig override, value parsed as JSON")
+  p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
+                 help="TrainConfig override, e.g. envs_per_seed=4 (with updates_per_iter=200: "
+                      "the same updates per env step, 4 episodes per policy change)")
+  p.add_argument("--eval-every", type=int, default=0,
+                 help="evaluate every N iterations (0: 5, or 3 for cartpole)")
   p.add_argument("--out", default="")
   outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
   outputs.check_new(p, a, a.out)
   overrides = cli.parse_overrides(a.set)
-  rows = {int(s): run(a.variant, int(s), a.iters, overrides, env_name=a.env)
+  train_overrides = cli.parse_overrides(a.train_set, flag="--train-set")
+  rows = {int(s): run(a.variant, int(s), a.iters, overrides, env_name=a.env,
+                      train_overrides=train_overrides, eval_every=a.eval_every)
           for s in a.seeds.split(",")}
   last = [r[-1] for r in rows.values()]
   print(f"\n| env | variant | overrides | seeds | eval return at iteration {a.iters} | mean |")
@@ -139,7 +150,8 @@ def main(argv=None):
         f"| {np.mean(last):.1f} |")
   if a.out:
     with open(a.out, "w") as f:
-      json.dump({"env": a.env, "variant": a.variant, "overrides": overrides, "iters": a.iters,
+      json.dump({"env": a.env, "variant": a.variant, "overrides": overrides,
+                 "train_overrides": train_overrides, "eval_every": a.eval_every, "iters": a.iters,
                  "evals": {str(k): v for k, v in rows.items()}}, f, indent=1)
 
 
