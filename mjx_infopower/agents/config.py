@@ -44,6 +44,7 @@ import warnings
 from typing import Optional
 
 OBS_BOUNDS = ("nwj", "nce", "ba", "none")
+CONTRASTIVE_BOUNDS = ("nwj", "nce")   # the bounds with a critic and negatives
 DTYPES = ("float32", "bfloat16")
 CONV_IMPLS = ("auto", "patches", "s2d", "seedloop", "lax")
 
@@ -163,7 +164,7 @@ class AgentConfig:
              if self.obs_bound == "nce" else "this variant has no critic")
       warnings.warn(f"critic_baseline_layers={self.critic_baseline_layers} has no effect with "
                     f"obs_bound={self.obs_bound!r}: {why}", stacklevel=3)
-    if self.negative_window and self.obs_bound not in ("nwj", "nce"):
+    if self.negative_window and self.obs_bound not in CONTRASTIVE_BOUNDS:
       warnings.warn(f"negative_window={self.negative_window} has no effect with "
                     f"obs_bound={self.obs_bound!r}: it has no contrastive negatives", stacklevel=3)
     if self.inverse_std < 0:

@@ -65,7 +65,7 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
                                      **mlp) if cfg.empowerment_repr else None),
       critic=(networks.BilinearCritic(cfg.critic_dim, dtype=dt,
                                       baseline_layers=cfg.critic_baseline_layers)
-              if cfg.obs_bound in ("nwj", "nce") else None),
+              if cfg.obs_bound in config_lib.CONTRASTIVE_BOUNDS else None),
       decoder=(networks.Decoder(tuple(obs_shape[:2]), tuple(cfg.encoder_channels),
                                 cfg.encoder_kernel, dtype=dt,
                                 conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl, "decoder"))
@@ -153,7 +153,7 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
                       "loss/entropy": -jnp.sum(valid * log_pi) / n_valid})
 
   # Observation term I(o_t; z_t), estimated per step.
-  if cfg.obs_bound in ("nwj", "nce"):
+  if cfg.obs_bound in config_lib.CONTRASTIVE_BOUNDS:
     with jax.named_scope("obs_bound"):
       scores = nets.critic.apply(model_params["critic"], feat.reshape(B * T, -1),
                                  embed.reshape(B * T, -1))
