@@ -33,40 +33,23 @@ from mjx_infopower.train import sharding  # noqa: E402
 PAPER_HOURS_PER_SEED = 4.0
 
 
-def _report(name, first_s, t):
-  # each phase as it ends: a walker program compiles for minutes on a GPU, and a call cut by its
-  # time limit would otherwise show nothing (the thirtieth session's one-seed run: 290 s, blank)
-  print(f"  {name}: first call {first_s:.1f} s (compile + one run), median {np.median(t):.3f} s "
+def _time(fn, state, repeats, name, returns_state=True):
+  """(state, median s, first-call s) of `fn(state)` over `repeats` calls after a warm-up call
+  (compile + one run). `fn` returns (state, metrics), the state donated and threaded on; with
+  `returns_state=False` (the eval program: all seeds' episodes + the metric) it leaves `state` as
+  is. Each phase is printed as it ends: a walker program compiles for minutes on a GPU, and a call
+  cut by its time limit would otherwise show nothing (the thirtieth session's one-seed run: 290 s,
+  blank)."""
+  times = []
+  for _ in range(repeats + 1):
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn(state))
+    times.append(time.perf_counter() - t0)
+    state = out[0] if returns_state else state
+  first, t = times[0], times[1:]
+  print(f"  {name}: first call {first:.1f} s (compile + one run), median {np.median(t):.3f} s "
         f"over {len(t)}", flush=True)
-
-
-def _time(fn, state, repeats, name):
-  t0 = time.perf_counter()
-  state, m = fn(state)                    # warm-up (compile)
-  jax.block_until_ready((state, m))
-  first = time.perf_counter() - t0
-  t = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    state, m = fn(state)
-    jax.block_until_ready((state, m))
-    t.append(time.perf_counter() - t0)
-  _report(name, first, t)
   return state, float(np.median(t)), first
-
-
-def _time_eval(fn, state, repeats):
-  """Median seconds of the eval program (all seeds' `eval_episodes` episodes + the metric)."""
-  t0 = time.perf_counter()
-  jax.block_until_ready(fn(state))        # warm-up (compile)
-  first = time.perf_counter() - t0
-  t = []
-  for _ in range(repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(state))
-    t.append(time.perf_counter() - t0)
-  _report("eval", first, t)
-  return float(np.median(t)), first
 
 
 def bench(cfg, repeats, with_eval: bool = True):
@@ -83,7 +66,8 @@ def bench(cfg, repeats, with_eval: bool = True):
   print(f"seeds {cfg.seeds}, {cfg.task} {cfg.variant} {cfg.distractor}:", flush=True)
   state, t_upd, first_upd = _time(jit("updates", donate=True), state, repeats, "updates")
   state, t_col, first_col = _time(jit("collect", donate=True), state, repeats, "collect")
-  t_eval, first_eval = _time_eval(jit("eval"), state, repeats) if with_eval else (0.0, 0.0)
+  _, t_eval, first_eval = (_time(jit("eval"), state, repeats, "eval", returns_state=False)
+                           if with_eval else (None, 0.0, 0.0))
   L = env.episode_length
   env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
   iters = cfg.num_iterations(L)
