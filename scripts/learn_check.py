@@ -137,6 +137,8 @@ def main(argv=None):
   p.add_argument("--out", default="")
   outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
+  if a.eval_every < 0:
+    p.error(f"--eval-every must be >= 0 (0 = the default schedule), got {a.eval_every}")
   outputs.check_new(p, a, a.out)
   overrides = cli.parse_overrides(a.set)
   train_overrides = cli.parse_overrides(a.train_set, flag="--train-set")
