@@ -17,12 +17,20 @@ OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" runs/learn
 STEPS=${STEPS:-100000}; SEEDS=${SEEDS:-4}; EXTRA=${EXTRA:-}; PARALLEL=${PARALLEL:-}
 EVAL_EPISODES=${EVAL_EPISODES:-5}
 
+# A runner is alive while the pid it wrote is. (`pgrep -f learn_runner_` also matched the calling
+# command line whenever that held the string, e.g. `gpu_learn.sh ...; pgrep -f learn_runner_ || ...`
+# in the thirty-first session, which kept the watch loop waiting for a finished run.)
+runner_alive() { [ -f /tmp/learn_runner_$1.pid ] && kill -0 "$(cat /tmp/learn_runner_$1.pid)" 2>/dev/null; }
+any_runner_alive() {
+  local f; for f in /tmp/learn_runner_*.pid; do
+    [ -f "$f" ] && kill -0 "$(cat "$f")" 2>/dev/null && return 0; done; return 1; }
+
 start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing its RUNs in order
   local name=$1; shift
-  pgrep -f "learn_runner_$name" >/dev/null && return
+  runner_alive "$name" && return
   cat > /tmp/learn_runner_$name.sh <<RUNNER
 #!/usr/bin/env bash
-# learn_runner_$name
+echo \$\$ > /tmp/learn_runner_$name.pid
 for r in $*; do
   IFS=: read task variant dist <<< "\$r"
   d=runs/learn/\$task-\$variant-\$dist
@@ -34,6 +42,7 @@ for r in $*; do
 done
 RUNNER
   setsid nohup bash /tmp/learn_runner_$name.sh > runs/learn/runner_$name.log 2>&1 < /dev/null &
+  echo $! > /tmp/learn_runner_$name.pid   # the runner writes its own too (in case setsid forked)
   echo "started runner $name for: $*"
 }
 
@@ -44,7 +53,7 @@ else
   start_runner all "$@"
 fi
 t0=$SECONDS
-while (( SECONDS - t0 < budget )) && pgrep -f learn_runner_ >/dev/null; do sleep 15; done
+while (( SECONDS - t0 < budget )) && any_runner_alive; do sleep 15; done
 for r in "$@"; do
   IFS=: read task variant dist <<< "$r"
   n=$task-$variant-$dist
@@ -54,4 +63,4 @@ for r in "$@"; do
   [ -f runs/learn/$n.log ] && { echo "== $n"; tail -c 3000 runs/learn/$n.log | tr '\r' '\n' | tail -6; }
 done
 nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader
-pgrep -f learn_runner_ >/dev/null && echo "runners still running" || echo "runners finished"
+any_runner_alive && echo "runners still running" || echo "runners finished"

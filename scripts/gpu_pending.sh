@@ -2,7 +2,7 @@
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
-# 8-seed update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
+# 8-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
 # collected at once per iteration) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
@@ -89,17 +89,16 @@ case "${1:-1}" in
     --out "$OUT/train_bf16_u5_s8.json"
   ;;
 6)
-  # Where the 8-seed update's time goes. The thirtieth session's trace (f32, seedloop, H100: 94.95
-  # ms per update) put 31% under the encoder's scope and left 66% unattributed: XLA's default
-  # command buffers (CUDA graphs) name their kernels `command_buffer_NNN | ...`, without the
-  # scope. With command buffers off every kernel keeps its scope. Prediction: the update within
-  # 10% of 94.95 ms, and the world model's RSSM scan (observe) plus the imagination and behaviour
-  # scans >= 40 ms of the 62.7 unattributed. (Measured and dropped: dreamer's conv mix, 92.1 vs
-  # 109.5 ms; one seed's unroll 15/50, 83.7/83.2 upd/s; CUDA-graph while loops for walker's
-  # physics at B=4, 9-11% slower.)
+  # Where the 8-seed update's time goes, in bf16. The thirty-first session's f32 trace with
+  # command buffers off (H100: 96.94 ms per update, both of its predictions held) put behaviour
+  # learning at 47.9 ms (imagine 23.9 + behavior 24.0), the encoder at 30.6 and the posterior
+  # scan at 7.2: ~5,400 kernels per update at ~18 us each, 1.1 TB/s, 6.7 TFLOP/s, so memory-bound
+  # small kernels. bf16 halves their bytes. Prediction (H100): the bf16 update <= 75 ms (the
+  # H200's +34% at 8 seeds, twenty-ninth session), with imagine + behavior <= 35 ms and the
+  # encoder within 15% of its f32 30.6 ms (cuDNN's convs were already on tensor cores in TF32).
   XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 200 \
-    python3 scripts/profile_agent.py --seeds 8 --parts update --trace --trace-iters 3 \
-    --conv-impl seedloop --out "$OUT/prof_s8_seedloop_nocmdbuf.json"
+    python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 8 --parts update --trace --trace-iters 3 \
+    --conv-impl seedloop --out "$OUT/prof_s8_seedloop_bf16_nocmdbuf.json"
   ;;
 7)
   # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
