@@ -336,6 +336,44 @@ def test_model_gradient_ignores_the_actor_and_policy_bonus_forms():
   assert abs(float(mets[False]["behavior/entropy"])) > 1e-3   # the check above is not 0 == 0
 
 
+def test_empowerment_center_shifts_the_bonus_by_a_constant_and_keeps_the_actor_gradient():
+  """empowerment_center subtracts log q's fixed-std normaliser from the imagined bonus. Worked by
+  hand: A = 6 unit-std dimensions give -6 * 0.5 * log(2 pi) = -5.5136, log q at a perfect
+  prediction. A constant added to every imagined reward adds a constant to the lambda-returns,
+  so the actor's gradient is unchanged while the value net's targets (and gradient) move."""
+  from mjx_infopower.agents import behavior, dists, empowerment
+  np.testing.assert_allclose(empowerment.log_normalizer(6, 1.0), -5.513631, rtol=1e-6)
+  mean = jax.random.normal(jax.random.PRNGKey(1), (3, A))
+  np.testing.assert_allclose(dists.gaussian_log_prob(mean, mean, jnp.full_like(mean, 0.5)),
+                             np.full(3, empowerment.log_normalizer(A, 0.5)), rtol=1e-6)
+  with pytest.raises(ValueError, match="fixed inverse_std"):
+    agents.AgentConfig(empowerment_center=True, inverse_std=0.0)
+  with pytest.warns(UserWarning, match="empowerment_center has no effect"):
+    agents.AgentConfig(empowerment_center=True, empowerment_policy=False)
+  assert agents.VARIANTS["infopower-nwj"].empowerment_center is False
+
+  base = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
+  ts = base.init(jax.random.PRNGKey(0))
+  start = rssm.zero_state(base.config.deter, base.config.stoch, (6,))
+  start = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.PRNGKey(4), x.shape), start)
+  out = {}
+  for center in (False, True):
+    a = agents.make("infopower-nwj", OBS, A, empowerment_center=center, **agents.DEBUG_OVERRIDES)
+    fn = jax.grad(behavior.behavior_loss, argnums=(2, 3), has_aux=True)
+    out[center] = jax.jit(lambda ap, vp, m, s, w: fn(a.nets, a.config, ap, vp, m, s, w,
+                                                     jax.random.PRNGKey(5)))(
+        ts.params["actor"], ts.params["value"], ts.params["model"], start, ts.emp_weight)
+  (g_actor0, g_value0), m0 = out[False]
+  (g_actor1, g_value1), m1 = out[True]
+  np.testing.assert_allclose(m1["behavior/empowerment"] - m0["behavior/empowerment"],
+                             -empowerment.log_normalizer(A, 1.0), rtol=1e-5)
+  assert float(m1["behavior/empowerment"]) <= 0.0
+  jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6), g_actor0, g_actor1)
+  diff = max(float(jnp.max(jnp.abs(x - y))) for x, y in
+             zip(jax.tree.leaves(g_value0), jax.tree.leaves(g_value1)))
+  assert diff > 1e-3, diff   # the value targets moved: the check above is not vacuous
+
+
 def test_actions_align_with_the_latents_they_lead_into():
   """batch["action"][t] is the action taken *before* o_t (the paper's a_{t-1} for z_t): it moves
   z_t onwards, not the earlier latents; at an episode start it is ignored altogether (the latent

@@ -7,7 +7,8 @@ Imagined reward of state z_k (k = 1..H), reached from z_{k-1} by a_{k-1} ~ pi(. 
 (the paper's value estimate V(z_t) ~ E[ln q(r_t | z_t) + ln q_psi(a_{t-1} | z_t, z_{t-1})]),
 or, with cfg.policy_entropy, w * (log q_psi - log pi(a_{k-1} | z_{k-1})), the whole one-sample
 empowerment bound (empowerment.py). w is the traced empowerment weight; the term is present only
-when cfg.empowerment_policy. The entropy is off by default: with weight 1 it outweighed a sparse
+when cfg.empowerment_policy. cfg.empowerment_center subtracts log q_psi's constant normaliser (its
+value at a perfect prediction), which the value net otherwise learns as an offset first. The entropy is off by default: with weight 1 it outweighed a sparse
 reward and kept the policy random (docs/PERF_NOTES.md, the point-mass check).
 The actor maximises the lambda-return by backpropagating through the dynamics (Dreamer's analytic
 gradient); world-model parameters are constants here.
@@ -71,6 +72,8 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   if cfg.empowerment_policy:
     log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[1:],
                                          feat[:-1], actions)
+    if cfg.empowerment_center:   # a constant: the bonus <= 0, no action's gradient changes
+      log_q = log_q - empowerment.log_normalizer(nets.actor.action_size, cfg.inverse_std)
     bonus = (empowerment.bound(log_q, log_pi) if cfg.policy_entropy else log_q)  # [H, N]
     reward = reward + emp_weight * bonus
     metrics["behavior/empowerment"] = jnp.mean(bonus)

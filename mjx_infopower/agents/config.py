@@ -120,6 +120,12 @@ class AgentConfig:
   empowerment_weight: float = 1.0
   policy_entropy: bool = False     # False: the policy's bonus is log q(a | z', z), the paper's
                                    # value estimate; True: minus log pi too (the bound's H(pi))
+  empowerment_center: bool = False  # True: the policy's bonus drops log q's constant, the
+                                   # fixed-std Gaussian's log-normaliser -A (log inverse_std +
+                                   # log(2 pi) / 2), so it is <= 0 with 0 at a perfect prediction.
+                                   # No action's gradient changes; the value net no longer has
+                                   # to learn an offset of -0.92 A / (1 - discount) nats first
+                                   # (walker: -550, ~40k env steps; docs/PERF_NOTES.md)
   expl_noise: float = 0.3   # Dreamer's Gaussian exploration noise on the action
 
   # --- optimisation ---
@@ -169,6 +175,12 @@ class AgentConfig:
                     f"obs_bound={self.obs_bound!r}: it has no contrastive negatives", stacklevel=3)
     if self.inverse_std < 0:
       raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
+    if self.empowerment_center and self.inverse_std == 0:
+      raise ValueError("empowerment_center needs a fixed inverse_std: with a learned std "
+                       "(inverse_std=0) log q's normaliser depends on the state")
+    if self.empowerment_center and not self.empowerment_policy:
+      warnings.warn("empowerment_center has no effect without empowerment_policy: no bonus "
+                    "enters the imagined reward", stacklevel=3)
     for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",
                  "scan_unroll"):
       if getattr(self, name) < 1:

@@ -12,6 +12,8 @@ rollouts (behavior.py).
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 
 from mjx_infopower.agents import dists
@@ -23,6 +25,14 @@ def inverse_log_prob(inverse, params, feat, prev_feat, action):
   assert feat.shape[:-1] == action.shape[:-1], (feat.shape, action.shape)
   mean, std = inverse.apply(params, jnp.concatenate([feat, prev_feat], -1))
   return dists.gaussian_log_prob(action, mean, std)
+
+
+def log_normalizer(action_size: int, std: float) -> float:
+  """log q_psi's largest value for a fixed-std diagonal Gaussian (at action = mean):
+  -A (log std + log(2 pi) / 2). Subtracting it centres the bonus at <= 0."""
+  if std <= 0:
+    raise ValueError(f"log_normalizer needs a fixed std > 0, got {std}")
+  return -action_size * (math.log(std) + 0.5 * dists.LOG_2PI)
 
 
 def bound(log_q, log_pi):
