@@ -8,8 +8,9 @@ Imagined reward of state z_k (k = 1..H), reached from z_{k-1} by a_{k-1} ~ pi(. 
 or, with cfg.policy_entropy, w * (log q_psi - log pi(a_{k-1} | z_{k-1})), the whole one-sample
 empowerment bound (empowerment.py). w is the traced empowerment weight; the term is present only
 when cfg.empowerment_policy. cfg.empowerment_center subtracts log q_psi's constant normaliser (its
-value at a perfect prediction), which the value net otherwise learns as an offset first. The entropy is off by default: with weight 1 it outweighed a sparse
-reward and kept the policy random (docs/PERF_NOTES.md, the point-mass check).
+value at a perfect prediction), which the value net otherwise learns as an offset first. The
+entropy is off by default: with weight 1 it outweighed a sparse reward and kept the policy random
+(docs/PERF_NOTES.md, the point-mass check).
 The actor maximises the lambda-return by backpropagating through the dynamics (Dreamer's analytic
 gradient); world-model parameters are constants here.
 """
