@@ -116,6 +116,7 @@ def run(variant: str, seed: int, iters: int, overrides: dict, log=print,
       out.append(float(ev(state)["eval/return"]))
       log(f"  {variant} seed {seed} iter {i + 1}: eval {out[-1]:.1f}  train {float(m['train/return']):.1f}"
           f"  lambda {float(m['dual/lambda']):.2f}  I(O;Z) {float(m.get('mi/obs', float('nan'))):.2f}  KL {float(m['loss/kl']):.2f}  imagined return {float(m['behavior/return']):.2f}"
+          f"  log q(a) {float(m.get('loss/inverse', float('nan'))):.2f}"
           f"  ({time.time() - t0:.0f} s)", flush=True)
   return out
 

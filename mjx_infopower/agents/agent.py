@@ -53,7 +53,8 @@ class Agent:
   def init(self, rng, emp_weight=None, c0=None) -> TrainState:
     """Fresh parameters, optimiser states and lambda; emp_weight / c0 default to the config's."""
     cfg = self.config
-    params = world_model.init_params(self.nets, self.obs_shape, self.action_size, rng)
+    params = world_model.init_params(self.nets, self.obs_shape, self.action_size, rng,
+                                     self.config.inverse_features)
     opt_state = {k: self.opt[k].init(params[k]) for k in self.opt}
     f32 = lambda x, d: jnp.asarray(d if x is None else x, jnp.float32)
     return TrainState(params=params, opt_state=opt_state,

@@ -71,8 +71,9 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   reward = nets.reward.apply(model_params["reward"], feat[1:])[..., 0]         # [H, N]
   metrics = {"behavior/reward": jnp.mean(reward)}
   if cfg.empowerment_policy:
-    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[1:],
-                                         feat[:-1], actions)
+    x = empowerment.inverse_input(cfg.inverse_features, states)
+    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], x[1:], x[:-1],
+                                         actions)
     if cfg.empowerment_center:   # a constant: the bonus <= 0, no action's gradient changes
       log_q = log_q - empowerment.log_normalizer(nets.actor.action_size, cfg.inverse_std)
     bonus = (empowerment.bound(log_q, log_pi) if cfg.policy_entropy else log_q)  # [H, N]

@@ -47,6 +47,7 @@ OBS_BOUNDS = ("nwj", "nce", "ba", "none")
 CONTRASTIVE_BOUNDS = ("nwj", "nce")   # the bounds with a critic and negatives
 DTYPES = ("float32", "bfloat16")
 CONV_IMPLS = ("auto", "patches", "s2d", "seedloop", "lax")
+INVERSE_FEATURES = ("full", "stoch")   # what the inverse-dynamics model sees of a latent state
 
 
 def resolve_conv_impl(impl: str, part: str = "encoder") -> str:
@@ -91,6 +92,12 @@ class AgentConfig:
                             # like Dreamer's reward head; 0 = learned, floored at inverse_min_std
                             # (README "Decisions": learned, its bonus swamped the task reward)
   inverse_min_std: float = 0.05
+  inverse_features: str = "full"  # what q(a_{t-1} | z_t, z_{t-1}) sees of each latent: "full"
+                                  # ([stoch, deter], the heads' feature) | "stoch" (the stochastic
+                                  # state alone). deter_t is a function of a_{t-1} (the GRU's
+                                  # input), so from "full" the action is decoded almost exactly
+                                  # and log q sits at its ceiling (walker: -5.52 = 6 x -0.92);
+                                  # "stoch" asks the sampled state to carry it
   actor_init_std: float = 5.0    # Dreamer's tanh-Gaussian actor (mean 5 tanh(m/5), softplus std)
   actor_min_std: float = 1e-4
 
@@ -175,6 +182,9 @@ class AgentConfig:
                     f"obs_bound={self.obs_bound!r}: it has no contrastive negatives", stacklevel=3)
     if self.inverse_std < 0:
       raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
+    if self.inverse_features not in INVERSE_FEATURES:
+      raise ValueError(f"inverse_features must be one of {INVERSE_FEATURES}, "
+                       f"got {self.inverse_features!r}")
     if self.empowerment_center and self.inverse_std == 0:
       raise ValueError("empowerment_center needs a fixed inverse_std: with a learned std "
                        "(inverse_std=0) log q's normaliser depends on the state")

@@ -16,7 +16,16 @@ import math
 
 import jax.numpy as jnp
 
-from mjx_infopower.agents import dists
+from mjx_infopower.agents import config as config_lib, dists, rssm
+
+
+def inverse_input(features: str, states):
+  """The inverse model's view of RSSM states (dict of [..., .]): AgentConfig.inverse_features
+  "full" is the heads' feature [stoch, deter], "stoch" the stochastic state alone."""
+  if features not in config_lib.INVERSE_FEATURES:
+    raise ValueError(f"inverse_features must be one of {config_lib.INVERSE_FEATURES}, "
+                     f"got {features!r}")
+  return rssm.feature(states) if features == "full" else states["stoch"]
 
 
 def inverse_log_prob(inverse, params, feat, prev_feat, action):

@@ -76,7 +76,8 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
   )
 
 
-def init_params(nets: Nets, obs_shape, action_size: int, rng) -> dict:
+def init_params(nets: Nets, obs_shape, action_size: int, rng,
+                inverse_features: str = "full") -> dict:
   """{"model": {encoder, rssm, reward, [inverse], [critic], [decoder]}, "actor", "value"}."""
   keys = iter(jax.random.split(rng, 8))
   obs = jnp.zeros((2,) + tuple(obs_shape), jnp.uint8)
@@ -92,7 +93,8 @@ def init_params(nets: Nets, obs_shape, action_size: int, rng) -> dict:
   }
   k = next(keys)
   if nets.inverse is not None:
-    model["inverse"] = nets.inverse.init(k, jnp.concatenate([feat, feat], -1))
+    x = empowerment.inverse_input(inverse_features, state)
+    model["inverse"] = nets.inverse.init(k, jnp.concatenate([x, x], -1))
   if nets.critic is not None:
     model["critic"] = nets.critic.init(k, feat, embed)
   if nets.decoder is not None:
@@ -138,8 +140,9 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   if nets.inverse is not None:   # empowerment: log q(a_{t-1} | z_t, z_{t-1}) + H(pi(. | z_{t-1}))
     with jax.named_scope("inverse"):
       valid = jnp.logical_not(first[:, 1:]).astype(jnp.float32)                    # [B, T-1]
-      log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], feat[:, 1:],
-                                           feat[:, :-1], action[:, 1:])
+      x = empowerment.inverse_input(cfg.inverse_features, post)
+      log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], x[:, 1:],
+                                           x[:, :-1], action[:, 1:])
       # H(pi(. | z_{t-1})) is a constant of the model: the data's actions came from the policy,
       # whatever z is, so no gradient may reach the features through the actor (it would move
       # the representation to where the actor happens to be random).
