@@ -374,6 +374,25 @@ def test_empowerment_center_shifts_the_bonus_by_a_constant_and_keeps_the_actor_g
   assert diff > 1e-3, diff   # the value targets moved: the check above is not vacuous
 
 
+def test_inverse_features_stoch_sees_only_the_stochastic_state():
+  """inverse_features="stoch": the inverse model's input is [s_t, s_{t-1}] (2 x stoch wide), the
+  deterministic state (a function of a_{t-1}) is not in it, and an update stays finite."""
+  from mjx_infopower.agents import empowerment
+  with pytest.raises(ValueError, match="inverse_features"):
+    agents.AgentConfig(inverse_features="deter")
+  states = rssm.zero_state(5, 3, (2,))
+  states = jax.tree.map(lambda x: jax.random.normal(jax.random.PRNGKey(2), x.shape), states)
+  np.testing.assert_array_equal(empowerment.inverse_input("stoch", states), states["stoch"])
+  np.testing.assert_array_equal(empowerment.inverse_input("full", states), rssm.feature(states))
+  a = agents.make("infopower-nwj", OBS, A, inverse_features="stoch", **agents.DEBUG_OVERRIDES)
+  ts = a.init(jax.random.PRNGKey(0))
+  kernel = ts.params["model"]["inverse"]["params"]["MLP_0"]["Dense_0"]["kernel"]
+  assert kernel.shape[0] == 2 * a.config.stoch, kernel.shape
+  ts2, m = jax.jit(a.update)(ts, make_batch(), jax.random.PRNGKey(1))
+  assert all(np.isfinite(float(v)) for v in m.values()), m
+  assert float(m["loss/inverse"]) < 0.0
+
+
 def test_actions_align_with_the_latents_they_lead_into():
   """batch["action"][t] is the action taken *before* o_t (the paper's a_{t-1} for z_t): it moves
   z_t onwards, not the earlier latents; at an episode start it is ignored altogether (the latent
