@@ -20,10 +20,9 @@ EVAL_EPISODES=${EVAL_EPISODES:-5}
 # A runner is alive while the pid it wrote is. (`pgrep -f learn_runner_` also matched the calling
 # command line whenever that held the string, e.g. `gpu_learn.sh ...; pgrep -f learn_runner_ || ...`
 # in the thirty-first session, which kept the watch loop waiting for a finished run.)
-runner_alive() { [ -f /tmp/learn_runner_$1.pid ] && kill -0 "$(cat /tmp/learn_runner_$1.pid)" 2>/dev/null; }
-any_runner_alive() {
-  local f; for f in /tmp/learn_runner_*.pid; do
-    [ -f "$f" ] && kill -0 "$(cat "$f")" 2>/dev/null && return 0; done; return 1; }
+pid_alive() { [ -f "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null; }   # pid_alive PIDFILE
+runner_alive() { pid_alive /tmp/learn_runner_$1.pid; }
+any_runner_alive() { local f; for f in /tmp/learn_runner_*.pid; do pid_alive "$f" && return 0; done; return 1; }
 
 start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing its RUNs in order
   local name=$1; shift

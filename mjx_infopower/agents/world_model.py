@@ -76,9 +76,9 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
   )
 
 
-def init_params(nets: Nets, obs_shape, action_size: int, rng,
-                inverse_features: str = "full") -> dict:
-  """{"model": {encoder, rssm, reward, [inverse], [critic], [decoder]}, "actor", "value"}."""
+def init_params(nets: Nets, obs_shape, action_size: int, rng, inverse_features: str) -> dict:
+  """{"model": {encoder, rssm, reward, [inverse], [critic], [decoder]}, "actor", "value"};
+  `inverse_features` is the config's (the inverse model's input width depends on it)."""
   keys = iter(jax.random.split(rng, 8))
   obs = jnp.zeros((2,) + tuple(obs_shape), jnp.uint8)
   embed = jax.eval_shape(nets.encoder.init_with_output, next(keys), obs)[0]
