@@ -1,4 +1,4 @@
-"""`mjx-infopower` command line: `render`, `train`, `sweep`, `eval`.
+"""`mjx-infopower` command line: `render`, `train`, `sweep`, `eval`, `plot`.
 
 Each subcommand's arguments are defined next to the code it runs (envs/preview.py, train/cli.py);
 this file only dispatches, so there is one source of truth per flag.
@@ -18,7 +18,10 @@ _COMMANDS = {
     "train": ("mjx_infopower.train.cli", "train agents (seeds vmapped in one program)"),
     "sweep": ("mjx_infopower.train.sweeps", "run one of the paper's experiments as a sweep"),
     "eval": ("mjx_infopower.train.eval_cli", "evaluate a run's checkpoint, under its own or other distractors"),
+    "plot": ("mjx_infopower.train.plot_cli", "learning curves and a summary of runs, side by side"),
 }
+# subcommands that compile nothing: no compilation-cache flags
+_NO_COMPILE = {"plot"}
 
 
 def add_compile_cache_arguments(parser: argparse.ArgumentParser) -> None:
@@ -75,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
   for name, (module, help_text) in _COMMANDS.items():
     p = sub.add_parser(name, help=help_text)
     p.set_defaults(_module=module)
-    add_compile_cache_arguments(p)
+    if name not in _NO_COMPILE:
+      add_compile_cache_arguments(p)
     try:
       importlib.import_module(module).add_arguments(p)
     except ModuleNotFoundError as e:  # a part not yet installed: say which
@@ -83,13 +87,14 @@ def main(argv: list[str] | None = None) -> int:
   args = parser.parse_args(argv)
   if getattr(args, "_missing", None):
     parser.error(f"subcommand {args.command!r} is unavailable: {args._missing}")
-  try:
-    cache = configure_compile_cache(args)
-  except OSError as e:
-    parser.error(f"cannot use the compilation cache directory: {e} (--compile-cache DIR, or "
-                 "--no-compile-cache)")
-  # stderr: stdout stays the subcommand's own (--print-config prints bare JSON)
-  print(f"[{args.command}] compile cache: {cache or 'off'}", file=sys.stderr)
+  if args.command not in _NO_COMPILE:
+    try:
+      cache = configure_compile_cache(args)
+    except OSError as e:
+      parser.error(f"cannot use the compilation cache directory: {e} (--compile-cache DIR, or "
+                   "--no-compile-cache)")
+    # stderr: stdout stays the subcommand's own (--print-config prints bare JSON)
+    print(f"[{args.command}] compile cache: {cache or 'off'}", file=sys.stderr)
   return int(importlib.import_module(args._module).main(args) or 0)
 
 

@@ -16,10 +16,18 @@ def add_overwrite_flag(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--overwrite", action="store_true", help="replace output files that already exist")
 
 
-def check_new(parser: argparse.ArgumentParser, args: argparse.Namespace, *paths: str | None) -> None:
-  if getattr(args, "overwrite", False):
-    return
+def existing(overwrite: bool, *paths: str | None) -> str | None:
+  """The error for the first of `paths` that exists (None if none does, or with `overwrite`)."""
+  if overwrite:
+    return None
   for path in paths:
     if path and os.path.exists(path):
-      parser.error(f"{path} already exists; pass --overwrite to replace it, or choose another path "
-                   "(nothing was written)")
+      return (f"{path} already exists; pass --overwrite to replace it, or choose another path "
+              "(nothing was written)")
+  return None
+
+
+def check_new(parser: argparse.ArgumentParser, args: argparse.Namespace, *paths: str | None) -> None:
+  msg = existing(getattr(args, "overwrite", False), *paths)
+  if msg:
+    parser.error(msg)

@@ -171,6 +171,35 @@ def test_learning_curves_table_and_summary(tmp_path):
     assert "eval/return   latest 1112.0 ± 5.0 (at 1,007,000), best 1112.0 ± 5.0" in text and "sim" in text
 
 
+
+def test_plot_command_labels_sources_and_refuses_bad_input(tmp_path, capsys):
+    from mjx_infopower import cli
+    a = _fake_run(tmp_path, "plain", "infopower-nwj", (0, 1), offset=100.0)
+    b = _fake_run(tmp_path, "option", "infopower-nwj", (0,), offset=0.0)   # same variant, other run
+    out = tmp_path / "cmp.png"
+    assert cli.main(["plot", str(a), str(b / "metrics.jsonl"), "--label", "plain", "--label", "option",
+                     "--at", "500k", "--y", "eval/return", "--y", "sim", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert out.is_file() and out.stat().st_size > 1000
+    # one line per label, not pooled by their shared variant: plain 597 + {0, 10}, option 497
+    assert "plain: 2 seed(s), 1,007,000 env steps" in text and "option: 1 seed(s)" in text
+    assert "| plain | **602 ± 5** | **0.55 ± 0.05** | 2 |" in text, text
+    assert "| option | 497 ± 0 | 0.50 ± 0.00 | 1 |" in text, text
+    # without labels they pool as one variant
+    assert cli.main(["plot", str(a), str(b)]) == 0
+    assert "infopower-nwj: 3 seed(s)" in capsys.readouterr().out
+    for argv, msg in [([str(a), "--out", str(out)], "already exists"),
+                      ([str(a), "--label", "x", "--label", "y"], "2 --label value(s) for 1 source(s)"),
+                      ([str(tmp_path / "nope")], "no run directory or metrics file"),
+                      ([str(a), "--y", "loss/none"], "no finite values"),
+                      ([str(a), "--at", "5 steps"], "cannot read env steps"),
+                      ([str(a), "--out", str(tmp_path / "x.jpg")], "must end in .png")]:
+        assert cli.main(["plot"] + argv) == 2, argv
+        assert msg in capsys.readouterr().err, argv
+    before = out.stat().st_mtime_ns
+    assert cli.main(["plot", str(a), "--out", str(out), "--overwrite"]) == 0
+    assert out.stat().st_mtime_ns != before
+
 def test_progress_plain_lines_and_tty():
     clock = iter([0.0, 10.0, 20.0, 30.0]).__next__
     out = io.StringIO()
