@@ -185,9 +185,14 @@ def test_plot_command_labels_sources_and_refuses_bad_input(tmp_path, capsys):
     assert "plain: 2 seed(s), 1,007,000 env steps" in text and "option: 1 seed(s)" in text
     assert "| plain | **602 ± 5** | **0.55 ± 0.05** | 2 |" in text, text
     assert "| option | 497 ± 0 | 0.50 ± 0.00 | 1 |" in text, text
-    # without labels they pool as one variant
+    # without labels they pool as one variant, also two metrics files of one folder (same run name)
     assert cli.main(["plot", str(a), str(b)]) == 0
     assert "infopower-nwj: 3 seed(s)" in capsys.readouterr().out
+    for name in ("one.jsonl", "two.jsonl"):     # metrics files carry the variant (the loop writes it)
+        recs = [json.loads(l) for l in (a / "metrics.jsonl").read_text().splitlines()]
+        (tmp_path / name).write_text("".join(json.dumps({**r, "variant": "v"}) + "\n" for r in recs))
+    assert cli.main(["plot", str(tmp_path / "one.jsonl"), str(tmp_path / "two.jsonl")]) == 0
+    assert "v: 4 seed(s)" in capsys.readouterr().out
     for argv, msg in [([str(a), "--out", str(out)], "already exists"),
                       ([str(a), "--label", "x", "--label", "y"], "2 --label value(s) for 1 source(s)"),
                       ([str(tmp_path / "nope")], "no run directory or metrics file"),

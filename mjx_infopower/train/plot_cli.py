@@ -40,16 +40,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _records(args) -> tuple[list[dict], tuple[str, ...]]:
-  """The records of all sources and the keys that name their lines."""
-  if args.label is None:
-    return plots.load_records(args.sources), tuple(args.group_by)
-  if len(args.label) != len(args.sources):
+  """The records of all sources and the keys that name their lines. Seeds are told apart by
+  (run, seed), and two metrics files in one folder share a run name, so each record also
+  carries its source's position (`_source`)."""
+  if args.label is not None and len(args.label) != len(args.sources):
     raise ValueError(f"{len(args.label)} --label value(s) for {len(args.sources)} source(s): give "
                      "one per source, in order")
   recs = []
-  for label, source in zip(args.label, args.sources):
-    recs.extend({**r, "_label": label} for r in plots.load_records(source))
-  return recs, ("_label",)
+  for i, source in enumerate(args.sources):
+    extra = {} if args.label is None else {"_label": args.label[i]}
+    recs.extend({**r, "_source": i, **extra} for r in plots.load_records(source))
+  return recs, (tuple(args.group_by) if args.label is None else ("_label",))
 
 
 def main(args: argparse.Namespace) -> int:

@@ -92,11 +92,14 @@ def _finite(v) -> bool:
 
 
 def per_seed_series(records: Iterable[dict], y: str, x: str = "env_steps") -> dict[tuple, dict[int, float]]:
-    """(run, seed) -> {x: y} over records with a finite y (a later record at the same x wins)."""
+    """(source, run, seed) -> {x: y} over records with a finite y (a later record at the same x
+    wins). `_source` is set by callers that read several sources whose runs may share a name (two
+    metrics files in one folder); records without it share one."""
     series: dict[tuple, dict[int, float]] = {}
     for r in records:
         if _finite(r.get(y)) and _finite(r.get(x)):
-            series.setdefault((r.get("_run", ""), r.get("seed", 0)), {})[r[x]] = float(r[y])
+            key = (r.get("_source", ""), r.get("_run", ""), r.get("seed", 0))
+            series.setdefault(key, {})[r[x]] = float(r[y])
     return series
 
 
