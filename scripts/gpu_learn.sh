@@ -7,9 +7,9 @@
 # starts the runners that are not running (a run whose logdir exists resumes, a finished one is
 # skipped), watches for SECONDS, then copies the runs' metrics, curves and console logs to $OUT.
 # Carry [".whl", ".gpu_extra"] (scripts/make_gpu_extra.sh). Env: STEPS (100000), SEEDS (4),
-# EVAL_EPISODES (5: one episode per seed, Dreamer's and the default, swung seed 0 from 100 to 11 to
-# 174 across three evaluations; the episodes run in parallel, nearly free on a GPU), EXTRA (more
-# train flags).
+# EVAL_EPISODES (episodes per seed per evaluation, 5 by default: one episode, Dreamer's and the
+# config's default, swung seed 0 from 100 to 11 to 174 across three evaluations; the episodes run
+# in parallel, nearly free on a GPU), EXTRA (more train flags).
 set -u
 budget=$1; shift
 [ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, dm_control
