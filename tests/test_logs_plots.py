@@ -171,7 +171,6 @@ def test_learning_curves_table_and_summary(tmp_path):
     assert "eval/return   latest 1112.0 ± 5.0 (at 1,007,000), best 1112.0 ± 5.0" in text and "sim" in text
 
 
-
 def test_plot_command_labels_sources_and_refuses_bad_input(tmp_path, capsys):
     from mjx_infopower import cli
     a = _fake_run(tmp_path, "plain", "infopower-nwj", (0, 1), offset=100.0)
