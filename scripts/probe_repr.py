@@ -10,6 +10,11 @@ the reference at update 0.
 
   python scripts/probe_repr.py --task cartpole-balance_sparse --variants infopower-nwj,dreamer
 
+`--open-loop 5 15` also probes imagination's states: the prior rolled 5 and 15 steps from the
+posterior with the recorded actions (its means, no noise), a ridge fitted on those features to the
+state they predict. A representation the posterior reads well but the prior cannot carry forward
+shows up there.
+
 Prints a table (variant x update: I(O;Z) or reconstruction, R^2 qpos, R^2 qvel) and writes JSON.
 """
 
@@ -25,6 +30,7 @@ import numpy as np
 
 from mjx_infopower import agents, envs
 from mjx_infopower import outputs
+from mjx_infopower.agents import rssm
 from mjx_infopower.train import cli, rollout
 
 # The CPU small-run sizes (BENCHMARKS.md, "CPU small-scale"): about a quarter of the paper's.
@@ -56,15 +62,36 @@ def r2(train_x, train_y, test_x, test_y, ridge=1e-3) -> float:
   return float(np.mean(1.0 - ss_res / ss_tot))
 
 
-def probe(latents_fn, params, data, test_mask) -> dict:
-  """R^2 of qpos / qvel from `latents_fn(params, batch)` (a jitted agent.latents) on test_mask."""
-  lat = np.asarray(latents_fn(params, {k: jnp.asarray(data[k]) for k in
-                                       ("obs", "action", "reward", "first")}))
-  lat = lat.reshape(-1, lat.shape[-1])
+def open_loop_latents(agent, params, batch, k: int):
+  """Features of the prior rolled `k` steps open loop: from the posterior (means) at step t, the
+  recorded actions of steps t+1..t+k through the prior's means (what imagination does, without
+  its noise). Returns [E, L + 1 - k, D], row t the prediction for step t + k. k = 0 gives the
+  posterior features (agent.latents)."""
+  embed = agent.nets.encoder.apply(params["model"]["encoder"], batch["obs"])
+  rssm_params = params["model"]["rssm"]
+  post, _ = rssm.observe(agent.nets.rssm, rssm_params, embed, batch["action"], batch["first"],
+                         jax.random.PRNGKey(0), sample=False)
+  n = post["deter"].shape[1] - k
+  state = jax.tree.map(lambda x: x[:, :n], post)
+  eps = jnp.zeros(state["stoch"].shape)
+  for j in range(1, k + 1):   # the episodes have no reset inside them (collect's `first`)
+    state = agent.nets.rssm.apply(rssm_params, state, batch["action"][:, j:j + n], eps,
+                                  method=rssm.RSSM.img_step)
+  return rssm.feature(state)
+
+
+def probe(latent_fns, params, data, test_mask) -> dict:
+  """R^2 of qpos / qvel on test_mask from each of `latent_fns` ({k: jitted fn(params, batch)},
+  k = 0 the posterior, k > 0 the k-step open-loop prior: keys "r2/qpos" and "r2/qpos_k{k}")."""
+  batch = {k: jnp.asarray(data[k]) for k in ("obs", "action", "reward", "first")}
   out = {}
-  for key in ("qpos", "qvel"):
-    y = data[key].reshape(-1, data[key].shape[-1])
-    out["r2/" + key] = r2(lat[~test_mask], y[~test_mask], lat[test_mask], y[test_mask])
+  for k, fn in latent_fns.items():
+    lat = np.asarray(fn(params, batch))                           # [E, L + 1 - k, D]
+    lat = lat.reshape(-1, lat.shape[-1])
+    mask = test_mask.reshape(data["first"].shape)[:, k:].reshape(-1)
+    for key in ("qpos", "qvel"):
+      y = data[key][:, k:].reshape(-1, data[key].shape[-1])
+      out["r2/" + key + (f"_k{k}" if k else "")] = r2(lat[~mask], y[~mask], lat[mask], y[mask])
   return out
 
 
@@ -83,10 +110,15 @@ def main(argv=None):
   p.add_argument("--seed", type=int, default=0)
   p.add_argument("--full-size", action="store_true", help="the paper's network sizes (slow on CPU)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+  p.add_argument("--open-loop", type=int, nargs="*", default=[], metavar="K",
+                 help="also probe the prior rolled K steps open loop with the recorded actions "
+                      "(imagination's states), one R^2 pair per K")
   p.add_argument("--out", default="probe_repr.json")
   outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
   outputs.check_new(p, a, a.out)
+  if any(not 1 <= k < a.length for k in a.open_loop):
+    p.error(f"--open-loop {a.open_loop}: each K must be 1 .. --length - 1 ({a.length - 1})")
   overrides = {**({} if a.full_size else SMALL), **cli.parse_overrides(a.set)}
   t0 = time.time()
   data, env = collect(a.task, a.episodes, a.length, None if a.distractor == "none" else a.distractor, a.seed)
@@ -97,7 +129,9 @@ def main(argv=None):
   results = []
   for variant in a.variants.split(","):
     agent = agents.make(variant, tuple(data["obs"].shape[2:]), env.action_size, **overrides)
-    latents_fn = jax.jit(agent.latents)   # compiled once per variant, reused by every probe
+    latent_fns = {0: jax.jit(agent.latents)}   # compiled once per variant, reused by every probe
+    for k in a.open_loop:
+      latent_fns[k] = jax.jit(lambda params, batch, k=k: open_loop_latents(agent, params, batch, k))
     ts = agent.init(jax.random.PRNGKey(a.seed))
 
     def sample(key):
@@ -116,7 +150,7 @@ def main(argv=None):
     key, m, t1 = jax.random.PRNGKey(a.seed + 1), {}, time.time()
     for u in range(a.updates + 1):
       if u % a.every == 0:
-        row = {"variant": variant, "updates": u, **probe(latents_fn, ts.params, data, test_mask)}
+        row = {"variant": variant, "updates": u, **probe(latent_fns, ts.params, data, test_mask)}
         for name in ("mi/obs", "loss/recon", "loss/kl", "loss/reward"):
           if name in m:
             row[name] = float(m[name])
@@ -127,11 +161,14 @@ def main(argv=None):
       if u < a.updates:
         key, k = jax.random.split(key)
         ts, m = step(ts, k)
-  print("\n| variant | updates | R^2 qpos | R^2 qvel | I(O;Z) / recon | KL |")
-  print("|---|---|---|---|---|---|")
+  ks = [f"_k{k}" for k in a.open_loop]
+  print("\n| variant | updates | R^2 qpos | R^2 qvel | " +
+        "".join(f"R^2 qpos {k[1:]} | R^2 qvel {k[1:]} | " for k in ks) + "I(O;Z) / recon | KL |")
+  print("|---|---|---|---|" + "---|---|" * len(ks) + "---|---|")
   for r in results:
     obs_term = r.get("mi/obs", r.get("loss/recon", float("nan")))
-    print(f"| {r['variant']} | {r['updates']} | {r['r2/qpos']:.3f} | {r['r2/qvel']:.3f} | "
+    print(f"| {r['variant']} | {r['updates']} | {r['r2/qpos']:.3f} | {r['r2/qvel']:.3f} | " +
+          "".join(f"{r['r2/qpos' + k]:.3f} | {r['r2/qvel' + k]:.3f} | " for k in ks) +
           f"{obs_term:.3f} | {r.get('loss/kl', float('nan')):.2f} |")
   with open(a.out, "w") as f:
     json.dump({"args": vars(a), "overrides": overrides, "results": results}, f, indent=1)

@@ -3,6 +3,8 @@ inits, updates and acts; updates lower the loss; lambda moves the right way; no 
 extremes; vmap over seeds equals separate runs; bf16 compute matches f32 within tolerance."""
 
 import functools
+import importlib.util
+import os
 import warnings
 
 import jax
@@ -416,3 +418,31 @@ def test_actions_align_with_the_latents_they_lead_into():
   moved = np.asarray(jnp.abs(feat2 - feat)[0].max(-1))
   assert (moved[:3] == 0).all() and (moved[3:] > 0).all(), moved
   assert float(m2["loss/inverse"]) != float(m["loss/inverse"])
+
+
+def test_probe_open_loop_one_step_is_the_prior_of_the_next_step():
+  """scripts/probe_repr.py's open-loop latents at K = 1 are, for row t, the prior at t + 1 that
+  the training scan computes (its deter, and its mean as the state), so the recorded actions line
+  up with the steps they lead into. At K = 2 an action at step a moves row a - 2 (it is the
+  second of the two actions that row rolls) and no earlier row."""
+  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts",
+                      "probe_repr.py")
+  spec = importlib.util.spec_from_file_location("probe_repr", path)
+  probe_repr = importlib.util.module_from_spec(spec)
+  spec.loader.exec_module(probe_repr)
+  agent = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
+  ts = agent.init(jax.random.PRNGKey(0))
+  batch = make_batch()
+  batch = {**batch, "first": jnp.zeros((B, T), bool).at[:, 0].set(True)}   # no reset inside
+  embed = agent.nets.encoder.apply(ts.params["model"]["encoder"], batch["obs"])
+  post, prior = rssm.observe(agent.nets.rssm, ts.params["model"]["rssm"], embed, batch["action"],
+                             batch["first"], jax.random.PRNGKey(0), sample=False)
+  one = probe_repr.open_loop_latents(agent, ts.params, batch, 1)               # [B, T - 1, D]
+  expected = rssm.feature({"stoch": prior["mean"][:, 1:], "deter": post["deter"][:, 1:]})
+  np.testing.assert_allclose(one, expected, rtol=1e-5, atol=1e-6)
+  two = probe_repr.open_loop_latents(agent, ts.params, batch, 2)               # [B, T - 2, D]
+  for a in (3, 5):
+    changed = {**batch, "action": batch["action"].at[0, a].set(0.9)}
+    diff = np.abs(np.asarray(probe_repr.open_loop_latents(agent, ts.params, changed, 2) - two))
+    rows = diff[0].max(-1) > 0
+    assert rows[a - 2] and not rows[:a - 2].any(), (a, rows)
