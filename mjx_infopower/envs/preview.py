@@ -18,6 +18,8 @@ import sys
 
 import numpy as np
 
+from mjx_infopower import outputs
+
 _SKIP = {"distractor_options"}
 
 
@@ -104,10 +106,9 @@ def _main(args: argparse.Namespace) -> int:
   if args.num_envs < 1 or args.steps < 1 or args.scale < 1:
     raise ValueError("--num-envs, --steps and --scale must be >= 1")
   png = os.path.splitext(args.out)[0] + ".png"
-  for path in (args.out, png):
-    if os.path.exists(path) and not args.overwrite:
-      raise FileExistsError(f"{path} already exists; pass --overwrite to replace it, or choose "
-                            "another --out (nothing was written)")
+  msg = outputs.existing(args.overwrite, args.out, png)
+  if msg:
+    raise FileExistsError(msg)
   overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(envs.EnvConfig) if f.name not in _SKIP}
   if overrides["distractor"] == "none":
     overrides["distractor"] = None

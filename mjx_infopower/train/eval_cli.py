@@ -24,6 +24,7 @@ import os
 import sys
 import time
 
+from mjx_infopower import outputs
 from mjx_infopower.train import checkpoint
 from mjx_infopower.train import cli
 from mjx_infopower.train import config as config_lib
@@ -208,13 +209,6 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   return result
 
 
-def _refuse(paths) -> None:
-  for p in paths:
-    if os.path.exists(p):
-      raise FileExistsError(f"{p} already exists; pass --overwrite to replace it, or --out another "
-                            "path (nothing was written)")
-
-
 def default_out(args) -> str:
   """<logdir>/evals/<name>.json, named from the checkpoint's meta and the overrides (reads only
   meta.json, so an existing output is refused before any work)."""
@@ -226,8 +220,10 @@ def default_out(args) -> str:
 def main(args: argparse.Namespace, env_factory=None, agent_factory=None) -> int:
   try:
     args.out = args.out or default_out(args)
-    if not args.overwrite:
-      _refuse([args.out] + ([os.path.splitext(args.out)[0] + ".mp4"] if args.video else []))
+    msg = outputs.existing(args.overwrite, args.out,
+                           os.path.splitext(args.out)[0] + ".mp4" if args.video else None)
+    if msg:
+      raise FileExistsError(msg)
     run(args, env_factory, agent_factory)
   except cli.USER_ERRORS as e:
     print(f"mjx-infopower eval: error: {e}", file=sys.stderr)
