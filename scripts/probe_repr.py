@@ -21,6 +21,7 @@ Prints a table (variant x update: I(O;Z) or reconstruction, R^2 qpos, R^2 qvel) 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 
@@ -62,32 +63,33 @@ def r2(train_x, train_y, test_x, test_y, ridge=1e-3) -> float:
   return float(np.mean(1.0 - ss_res / ss_tot))
 
 
-def open_loop_latents(agent, params, batch, k: int):
-  """Features of the prior rolled `k` steps open loop: from the posterior (means) at step t, the
-  recorded actions of steps t+1..t+k through the prior's means (what imagination does, without
-  its noise). Returns [E, L + 1 - k, D], row t the prediction for step t + k. k = 0 gives the
-  posterior features (agent.latents)."""
+def open_loop_latents(agent, params, batch, ks=()) -> dict:
+  """{0: posterior features (means, as agent.latents), k: the prior rolled k steps open loop for
+  each k in `ks`}: from the posterior at step t, the recorded actions of steps t+1..t+k through
+  the prior's means (what imagination does, without its noise). Entry k is [E, L + 1 - k, D],
+  row t the prediction for step t + k. One posterior pass; the roll advances every row at once,
+  so rows past the episode's end (fed zero actions) are computed and dropped."""
   embed = agent.nets.encoder.apply(params["model"]["encoder"], batch["obs"])
   rssm_params = params["model"]["rssm"]
-  post, _ = rssm.observe(agent.nets.rssm, rssm_params, embed, batch["action"], batch["first"],
-                         jax.random.PRNGKey(0), sample=False)
-  n = post["deter"].shape[1] - k
-  state = jax.tree.map(lambda x: x[:, :n], post)
+  state, _ = rssm.observe(agent.nets.rssm, rssm_params, embed, batch["action"], batch["first"],
+                          jax.random.PRNGKey(0), sample=False)
+  out, length = {0: rssm.feature(state)}, state["deter"].shape[1]
   eps = jnp.zeros(state["stoch"].shape)
-  for j in range(1, k + 1):   # the episodes have no reset inside them (collect's `first`)
-    state = agent.nets.rssm.apply(rssm_params, state, batch["action"][:, j:j + n], eps,
-                                  method=rssm.RSSM.img_step)
-  return rssm.feature(state)
+  for j in range(1, max(ks, default=0) + 1):   # the episodes have no reset inside them (collect's `first`)
+    action = jnp.pad(batch["action"][:, j:], ((0, 0), (0, j), (0, 0)))   # row t: action t + j
+    state = agent.nets.rssm.apply(rssm_params, state, action, eps, method=rssm.RSSM.img_step)
+    if j in ks:
+      out[j] = rssm.feature(state)[:, :length - j]
+  return out
 
 
-def probe(latent_fns, params, data, test_mask) -> dict:
-  """R^2 of qpos / qvel on test_mask from each of `latent_fns` ({k: jitted fn(params, batch)},
-  k = 0 the posterior, k > 0 the k-step open-loop prior: keys "r2/qpos" and "r2/qpos_k{k}")."""
+def probe(latents_fn, params, data, test_mask) -> dict:
+  """R^2 of qpos / qvel on test_mask from `latents_fn(params, batch)` (a jitted
+  open_loop_latents: {k: features}; k = 0 gives keys "r2/qpos", k > 0 "r2/qpos_k{k}")."""
   batch = {k: jnp.asarray(data[k]) for k in ("obs", "action", "reward", "first")}
   out = {}
-  for k, fn in latent_fns.items():
-    lat = np.asarray(fn(params, batch))                           # [E, L + 1 - k, D]
-    lat = lat.reshape(-1, lat.shape[-1])
+  for k, lat in latents_fn(params, batch).items():
+    lat = np.asarray(lat).reshape(-1, lat.shape[-1])              # from [E, L + 1 - k, D]
     mask = test_mask.reshape(data["first"].shape)[:, k:].reshape(-1)
     for key in ("qpos", "qvel"):
       y = data[key][:, k:].reshape(-1, data[key].shape[-1])
@@ -129,9 +131,8 @@ def main(argv=None):
   results = []
   for variant in a.variants.split(","):
     agent = agents.make(variant, tuple(data["obs"].shape[2:]), env.action_size, **overrides)
-    latent_fns = {0: jax.jit(agent.latents)}   # compiled once per variant, reused by every probe
-    for k in a.open_loop:
-      latent_fns[k] = jax.jit(lambda params, batch, k=k: open_loop_latents(agent, params, batch, k))
+    # compiled once per variant, reused by every probe
+    latents_fn = jax.jit(functools.partial(open_loop_latents, agent, ks=tuple(a.open_loop)))
     ts = agent.init(jax.random.PRNGKey(a.seed))
 
     def sample(key):
@@ -150,7 +151,7 @@ def main(argv=None):
     key, m, t1 = jax.random.PRNGKey(a.seed + 1), {}, time.time()
     for u in range(a.updates + 1):
       if u % a.every == 0:
-        row = {"variant": variant, "updates": u, **probe(latent_fns, ts.params, data, test_mask)}
+        row = {"variant": variant, "updates": u, **probe(latents_fn, ts.params, data, test_mask)}
         for name in ("mi/obs", "loss/recon", "loss/kl", "loss/reward"):
           if name in m:
             row[name] = float(m[name])

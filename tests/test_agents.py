@@ -437,12 +437,14 @@ def test_probe_open_loop_one_step_is_the_prior_of_the_next_step():
   embed = agent.nets.encoder.apply(ts.params["model"]["encoder"], batch["obs"])
   post, prior = rssm.observe(agent.nets.rssm, ts.params["model"]["rssm"], embed, batch["action"],
                              batch["first"], jax.random.PRNGKey(0), sample=False)
-  one = probe_repr.open_loop_latents(agent, ts.params, batch, 1)               # [B, T - 1, D]
+  lat = probe_repr.open_loop_latents(agent, ts.params, batch, (1, 2))
+  np.testing.assert_allclose(lat[0], agent.latents(ts.params, batch), rtol=1e-5, atol=1e-6)
   expected = rssm.feature({"stoch": prior["mean"][:, 1:], "deter": post["deter"][:, 1:]})
-  np.testing.assert_allclose(one, expected, rtol=1e-5, atol=1e-6)
-  two = probe_repr.open_loop_latents(agent, ts.params, batch, 2)               # [B, T - 2, D]
+  assert lat[1].shape == (B, T - 1, expected.shape[-1]) and lat[2].shape[1] == T - 2
+  np.testing.assert_allclose(lat[1], expected, rtol=1e-5, atol=1e-6)
+  two = lat[2]                                                                 # [B, T - 2, D]
   for a in (3, 5):
     changed = {**batch, "action": batch["action"].at[0, a].set(0.9)}
-    diff = np.abs(np.asarray(probe_repr.open_loop_latents(agent, ts.params, changed, 2) - two))
+    diff = np.abs(np.asarray(probe_repr.open_loop_latents(agent, ts.params, changed, (2,))[2] - two))
     rows = diff[0].max(-1) > 0
     assert rows[a - 2] and not rows[:a - 2].any(), (a, rows)
