@@ -7,8 +7,8 @@ reach V ~ -5.51 / (1 - discount) = -551 before its slope in z means anything. Th
 of infopower-nwj and -nce had value losses of 230-570 until ~40k env steps and learned only after
 that; dreamer's (no bonus) was under 10 from the start.
 
-This script isolates that one mechanism. It trains the agent's real value net (networks.MLP at the
-config's sizes) with the agent's real optimiser (clip at grad_clip, Adam at value_lr) on
+This script isolates that one mechanism. It trains the agent's own value net and optimiser
+(`agents.make()`'s `nets.value` and `opt["value"]`: clip at grad_clip, Adam at value_lr) on
 synthetic features shaped like the RSSM's (stochastic ~ N(0, 1), deterministic tanh of a normal),
 with Dreamer's bootstrapped targets
 
@@ -34,12 +34,12 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from mjx_infopower import outputs  # noqa: E402
-from mjx_infopower.agents import config as config_lib, networks  # noqa: E402
+from mjx_infopower import agents  # noqa: E402
+from mjx_infopower.agents import config as config_lib  # noqa: E402
 
 
 def features(key, n: int, cfg: config_lib.AgentConfig) -> jax.Array:
@@ -49,14 +49,12 @@ def features(key, n: int, cfg: config_lib.AgentConfig) -> jax.Array:
                           jnp.tanh(jax.random.normal(kd, (n, cfg.deter)))], -1)
 
 
-def run(offset: float, cfg: config_lib.AgentConfig, updates: int, every: int, batch: int,
+def run(offset: float, agent: agents.Agent, updates: int, every: int, batch: int,
         signal_std: float, seed: int) -> list[dict]:
-  d = cfg.stoch + cfg.deter
+  cfg, net, opt = agent.config, agent.nets.value, agent.opt["value"]
+  d = agent.feature_size
   k_init, k_dir, k_data = jax.random.split(jax.random.PRNGKey(seed), 3)
-  net = networks.MLP(1, units=cfg.units, layers=cfg.layers)
   params = net.init(k_init, jnp.zeros((1, d)))
-  opt = optax.chain(optax.clip_by_global_norm(cfg.grad_clip),
-                    optax.adam(cfg.value_lr, eps=cfg.adam_eps))
   opt_state = opt.init(params)
   u = jax.random.normal(k_dir, (d,))
   z_ref = features(jax.random.PRNGKey(seed + 1), 4096, cfg)
@@ -113,12 +111,13 @@ def main(argv=None):
   outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
   outputs.check_new(p, a, a.out)
-  cfg = config_lib.AgentConfig()
+  agent = agents.make()   # the default variant's value net, optimiser, horizon and discount
+  cfg = agent.config
   print(f"value net {cfg.layers} x {cfg.units} ELU, Adam {cfg.value_lr}, clip {cfg.grad_clip}, "
         f"horizon {cfg.horizon}, discount {cfg.discount}; {jax.devices()[0].device_kind}")
   t0, rows = time.time(), []
   for c in a.offsets:
-    rows += run(c, cfg, a.updates, a.every, a.batch, a.signal_std, a.seed)
+    rows += run(c, agent, a.updates, a.every, a.batch, a.signal_std, a.seed)
   print(f"{time.time() - t0:.0f} s")
   if a.out:
     with open(a.out, "w") as f:
