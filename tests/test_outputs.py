@@ -31,6 +31,16 @@ def test_existing_output_is_refused_unless_overwrite(tmp_path, capsys):
   assert path.read_text() == "{}"
 
 
+def test_refuse_existing_raises_naming_the_path_unless_overwrite(tmp_path):
+  path = tmp_path / "r.mp4"
+  outputs.refuse_existing(False, str(tmp_path / "new.json"), None)          # nothing there: fine
+  path.write_text("kept")
+  with pytest.raises(FileExistsError, match=f"{path} already exists"):
+    outputs.refuse_existing(False, str(tmp_path / "new.json"), str(path))
+  outputs.refuse_existing(True, str(path))
+  assert path.read_text() == "kept"
+
+
 def test_a_benchmark_script_refuses_before_running(tmp_path):
   path = tmp_path / "results.json"
   path.write_text("kept")

@@ -106,9 +106,7 @@ def _main(args: argparse.Namespace) -> int:
   if args.num_envs < 1 or args.steps < 1 or args.scale < 1:
     raise ValueError("--num-envs, --steps and --scale must be >= 1")
   png = os.path.splitext(args.out)[0] + ".png"
-  msg = outputs.existing(args.overwrite, args.out, png)
-  if msg:
-    raise FileExistsError(msg)
+  outputs.refuse_existing(args.overwrite, args.out, png)
   overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(envs.EnvConfig) if f.name not in _SKIP}
   if overrides["distractor"] == "none":
     overrides["distractor"] = None

@@ -220,10 +220,8 @@ def default_out(args) -> str:
 def main(args: argparse.Namespace, env_factory=None, agent_factory=None) -> int:
   try:
     args.out = args.out or default_out(args)
-    msg = outputs.existing(args.overwrite, args.out,
-                           os.path.splitext(args.out)[0] + ".mp4" if args.video else None)
-    if msg:
-      raise FileExistsError(msg)
+    outputs.refuse_existing(args.overwrite, args.out,
+                            os.path.splitext(args.out)[0] + ".mp4" if args.video else None)
     run(args, env_factory, agent_factory)
   except cli.USER_ERRORS as e:
     print(f"mjx-infopower eval: error: {e}", file=sys.stderr)
