@@ -3,8 +3,6 @@ inits, updates and acts; updates lower the loss; lambda moves the right way; no 
 extremes; vmap over seeds equals separate runs; bf16 compute matches f32 within tolerance."""
 
 import functools
-import importlib.util
-import os
 import warnings
 
 import jax
@@ -14,6 +12,7 @@ import pytest
 
 from mjx_infopower import agents
 from mjx_infopower.agents import rssm, world_model
+from tests import script_module
 
 OBS, A, B, T = (16, 16, 3), 2, 4, 8
 
@@ -425,11 +424,7 @@ def test_probe_open_loop_one_step_is_the_prior_of_the_next_step():
   the training scan computes (its deter, and its mean as the state), so the recorded actions line
   up with the steps they lead into. At K = 2 an action at step a moves row a - 2 (it is the
   second of the two actions that row rolls) and no earlier row."""
-  path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts",
-                      "probe_repr.py")
-  spec = importlib.util.spec_from_file_location("probe_repr", path)
-  probe_repr = importlib.util.module_from_spec(spec)
-  spec.loader.exec_module(probe_repr)
+  probe_repr = script_module.load("probe_repr")
   agent = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
   ts = agent.init(jax.random.PRNGKey(0))
   batch = make_batch()

@@ -3,16 +3,11 @@
 after 30 iterations the defaults scored 33-49 (infopower-nwj, seeds 0-3) and 19-31 (dreamer,
 seeds 0-1); lambda_max = 10, the setting that did not learn cartpole, scored 1-13
 (docs/PERF_NOTES.md)."""
-import importlib.util
-import os
-
 import pytest
 
-_PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts",
-                     "learn_check.py")
-_spec = importlib.util.spec_from_file_location("learn_check", _PATH)
-learn_check = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(learn_check)
+from tests import script_module
+
+learn_check = script_module.load("learn_check")
 
 
 @pytest.mark.slow

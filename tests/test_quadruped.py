@@ -7,9 +7,6 @@ some kept self-collision pair does touch there, so the sampler is not vacuous.
 """
 
 import functools
-import importlib.util
-import pathlib
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +19,7 @@ from mujoco.mjx._src import collision_driver
 from mjx_infopower.envs import initial_states
 from mjx_infopower.envs import physics
 from mjx_infopower.envs import quadruped
-from tests import test_envs
+from tests import script_module, test_envs
 
 
 @functools.lru_cache(maxsize=None)
@@ -62,17 +59,6 @@ def test_pruned_model_is_full_model_minus_excluded_self_pairs():
     quadruped.make_mj_model(quadruped.WALK_SPEED, "none")
 
 
-@functools.lru_cache(maxsize=None)
-def _contacts_script():
-  """scripts/quadruped_contacts.py as a module (its kinematic minimiser)."""
-  path = pathlib.Path(__file__).parents[1] / "scripts" / "quadruped_contacts.py"
-  spec = importlib.util.spec_from_file_location("quadruped_contacts", path)
-  module = importlib.util.module_from_spec(spec)
-  sys.modules[spec.name] = module  # its dataclasses look themselves up there
-  spec.loader.exec_module(module)
-  return module
-
-
 def test_excluded_pairs_cannot_touch_over_widened_joint_ranges():
   """Minimum distance of every excluded geom pair over the widened joint set the exclusions were
   derived on (hinges PRUNE_JOINT_MARGIN_DEG past their ranges, leg couplings violated by up to
@@ -82,8 +68,9 @@ def test_excluded_pairs_cannot_touch_over_widened_joint_ranges():
   dropped = sorted(_pairs(full) - _pairs(pruned))
   kept = (full.geom("shin_front_left").id, full.geom("torso").id)
   assert kept in _pairs(pruned) or kept[::-1] in _pairs(pruned)
-  dist = _contacts_script().kinematic(full, quadruped.PRUNE_JOINT_MARGIN_DEG, samples=300,
-                                      coupling_deg=quadruped.PRUNE_COUPLING_DEG, pairs=dropped + [kept])
+  contacts = script_module.load("quadruped_contacts")   # the script's kinematic minimiser
+  dist = contacts.kinematic(full, quadruped.PRUNE_JOINT_MARGIN_DEG, samples=300,
+                            coupling_deg=quadruped.PRUNE_COUPLING_DEG, pairs=dropped + [kept])
   kept_name = f"{full.geom(kept[0]).name}|{full.geom(kept[1]).name}"
   assert dist.pop(kept_name) < 0, "the search missed a known contact"
   closest = min(dist, key=dist.get)
