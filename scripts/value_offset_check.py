@@ -111,6 +111,8 @@ def main(argv=None):
   outputs.add_overwrite_flag(p)
   a = p.parse_args(argv)
   outputs.check_new(p, a, a.out)
+  if min(a.updates, a.every) < 1 or a.batch < 2 or a.signal_std <= 0:
+    p.error("need --updates and --every >= 1, --batch >= 2 and --signal-std > 0")
   agent = agents.make()   # the default variant's value net, optimiser, horizon and discount
   cfg = agent.config
   print(f"value net {cfg.layers} x {cfg.units} ELU, Adam {cfg.value_lr}, clip {cfg.grad_clip}, "
