@@ -39,7 +39,7 @@ def main(argv=None) -> int:
   outputs.check_new(p, args, args.out)
 
   path, meta = eval_cli.checkpoint_path(args.logdir, args.checkpoint)
-  cfg = config_lib.TrainConfig.from_dict(meta["config"]).check()
+  cfg = config_lib.TrainConfig.from_saved(meta["config"]).check()
   if not 0 <= args.seed_index < cfg.seeds:
     p.error(f"--seed-index {args.seed_index} is out of range: the run has {cfg.seeds} seed(s)")
   env = program.make_env(cfg, "train")

@@ -351,7 +351,9 @@ def test_empowerment_center_shifts_the_bonus_by_a_constant_and_keeps_the_actor_g
     agents.AgentConfig(empowerment_center=True, inverse_std=0.0)
   with pytest.warns(UserWarning, match="empowerment_center has no effect"):
     agents.AgentConfig(empowerment_center=True, empowerment_policy=False)
-  assert agents.VARIANTS["infopower-nwj"].empowerment_center is False
+  assert agents.VARIANTS["infopower-nwj"].empowerment_center is True          # the default
+  assert agents.VARIANTS["infopower-nce"].empowerment_center is True
+  assert agents.VARIANTS["infopower-nwj-nopolicy"].empowerment_center is False  # nothing to centre
 
   base = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
   ts = base.init(jax.random.PRNGKey(0))

@@ -87,6 +87,33 @@ def test_resume_takes_the_runs_config_json_and_its_compile_level(tmp_path):
     _parse(["--logdir", "x", "--preset", "debug", "--video-dir", "clips"])
 
 
+def test_a_run_from_before_a_changed_agent_default_resumes_with_the_defaults_it_ran_with(tmp_path):
+  """empowerment_center became the variants' default in the thirty-fifth session; a config.json
+  (or checkpoint) written before has no `agent_defaults`, reads as revision 1 and so resumes
+  uncentred, while a new run is centred. A checkpoint of revision 1 against a revision-2 config
+  is refused naming the field."""
+  from mjx_infopower.agents import config as agents_config
+  from mjx_infopower.train import checkpoint
+  def center(cfg):
+    return agents_config.load(cfg.variant, cfg.agent_overrides()).empowerment_center
+  run = tmp_path / "run"
+  run.mkdir()
+  old = config.load("debug").json_dict()
+  del old["agent_defaults"]
+  (run / "config.json").write_text(json.dumps(old))
+  resumed = _parse(["--logdir", str(run), "--resume"])
+  assert resumed.agent_defaults == 1 and center(resumed) is False
+  assert config.TrainConfig.from_saved(old) == resumed
+  assert center(_parse(["--logdir", str(run), "--resume", "--agent", "empowerment_center=true"]))
+  fresh = config.load("debug")
+  assert fresh.agent_defaults == 2 and center(fresh) is True
+  assert center(config.load("debug", variant="dreamer")) is False       # no policy bonus
+  with pytest.raises(checkpoint.CheckpointError, match="agent_defaults: checkpoint 1 vs now 2"):
+    checkpoint.check_config({"config": old, "capacity": 7}, fresh, "ck", 7)
+  with pytest.raises(ValueError, match="config.agent_defaults must be one of"):
+    config.load("debug", agent_defaults=3)
+
+
 def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():
   lvl = "--xla_backend_optimization_level"
   assert cli.fast_compile_flags("", "debug", None) == f"{lvl}=0"

@@ -127,12 +127,13 @@ class AgentConfig:
   empowerment_weight: float = 1.0
   policy_entropy: bool = False     # False: the policy's bonus is log q(a | z', z), the paper's
                                    # value estimate; True: minus log pi too (the bound's H(pi))
-  empowerment_center: bool = False  # True: the policy's bonus drops log q's constant, the
-                                   # fixed-std Gaussian's log-normaliser -A (log inverse_std +
-                                   # log(2 pi) / 2), so it is <= 0 with 0 at a perfect prediction.
-                                   # No action's gradient changes; the value net no longer has
-                                   # to learn an offset of -0.92 A / (1 - discount) nats first
-                                   # (walker: -550, ~40k env steps; docs/PERF_NOTES.md)
+  empowerment_center: bool = True  # the policy's bonus drops log q's constant, the fixed-std
+                                   # Gaussian's log-normaliser -A (log inverse_std + log(2 pi) / 2),
+                                   # so it is <= 0 with 0 at a perfect prediction. No action's
+                                   # gradient changes; the value net no longer has to learn an
+                                   # offset of -0.92 A / (1 - discount) nats first (walker: -550,
+                                   # ~40k env steps). Walker-walk nwj at 100k: 235 centred, 129 not
+                                   # (README "Decisions"); False = the paper's bonus as written
   expl_noise: float = 0.3   # Dreamer's Gaussian exploration noise on the action
 
   # --- optimisation ---
@@ -186,8 +187,9 @@ class AgentConfig:
       raise ValueError(f"inverse_features must be one of {INVERSE_FEATURES}, "
                        f"got {self.inverse_features!r}")
     if self.empowerment_center and self.inverse_std == 0:
-      raise ValueError("empowerment_center needs a fixed inverse_std: with a learned std "
-                       "(inverse_std=0) log q's normaliser depends on the state")
+      raise ValueError("empowerment_center (on by default) needs a fixed inverse_std: with a "
+                       "learned std (inverse_std=0) log q's normaliser depends on the state; "
+                       "set empowerment_center=false with it")
     if self.empowerment_center and not self.empowerment_policy:
       warnings.warn("empowerment_center has no effect without empowerment_policy: no bonus "
                     "enters the imagined reward", stacklevel=3)
@@ -219,15 +221,16 @@ class AgentConfig:
 
 
 _BASE = AgentConfig()
+# No policy bonus, so nothing to centre (empowerment_center would only warn).
+_NO_POLICY = dict(empowerment_policy=False, empowerment_center=False)
 VARIANTS: dict[str, AgentConfig] = {
     "infopower-nwj": _BASE,
     "infopower-nce": _BASE.replace(obs_bound="nce"),
-    "infopower-nwj-nopolicy": _BASE.replace(empowerment_policy=False),
-    "dreamer": _BASE.replace(obs_bound="ba", empowerment_repr=False, empowerment_policy=False,
-                             dual=False, free_nats=3.0),
-    "c-dreamer": _BASE.replace(obs_bound="nce", empowerment_repr=False, empowerment_policy=False,
-                               dual=False),
-    "nongenerative-dreamer": _BASE.replace(empowerment_repr=False, empowerment_policy=False),
+    "infopower-nwj-nopolicy": _BASE.replace(**_NO_POLICY),
+    "dreamer": _BASE.replace(obs_bound="ba", empowerment_repr=False, dual=False, free_nats=3.0,
+                             **_NO_POLICY),
+    "c-dreamer": _BASE.replace(obs_bound="nce", empowerment_repr=False, dual=False, **_NO_POLICY),
+    "nongenerative-dreamer": _BASE.replace(empowerment_repr=False, **_NO_POLICY),
     "inverse-only": _BASE.replace(obs_bound="none"),
 }
 

@@ -138,7 +138,7 @@ def _saved_config(args: argparse.Namespace) -> dict | None:
     return None
   try:
     with open(path) as f:
-      return dict(json.load(f))
+      return config_lib.TrainConfig.with_defaults(dict(json.load(f)))
   except (OSError, ValueError, TypeError) as e:
     raise ValueError(f"--resume: {path} is unreadable ({e}); pass the run's flags (or --preset) "
                      "to resume without it") from e

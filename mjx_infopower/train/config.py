@@ -23,6 +23,14 @@ PER_SEED_KEYS = ("empowerment_weight", "c0", "level")
 DISTRACTORS = ("natural", "procedural", "agent", "shifted-agent", "none")
 
 
+# AgentConfig fields whose variant defaults changed, pinned to their old values by a run's
+# `agent_defaults` revision (TrainConfig.agent_overrides); the newest revision pins nothing.
+AGENT_DEFAULTS: dict[int, dict[str, Any]] = {
+    1: {"empowerment_center": False},   # thirty-fifth session: centred by default (README "Decisions")
+    2: {},
+}
+
+
 def _f(default, help_text, **kw):
   """A dataclass field carrying its CLI help text (the CLI is generated from these)."""
   if isinstance(default, (dict, list)):
@@ -46,6 +54,9 @@ class TrainConfig:
   image_size: int = _f(64, "observation height = width in pixels")
   action_repeat: int = _f(2, "physics-control steps per agent step")
   agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
+  agent_defaults: int = _f(2, "revision of the agent variants' defaults the agent is resolved with: "
+                           "2 = now; 1 = before empowerment_center became the default (a config.json "
+                           "without this field is 1, so older runs resume as they ran)")
 
   # Seeds and per-seed hyperparameters.
   seeds: int = _f(1, "number of seeds, vmapped in one program (and sharded over devices)")
@@ -100,8 +111,11 @@ class TrainConfig:
     if self.sim_state not in ("qpos", "qpos+qvel", "qpos-local"):
       raise ValueError(f"config.sim_state must be 'qpos', 'qpos+qvel' or 'qpos-local', got "
                        f"{self.sim_state!r}")
+    if self.agent_defaults not in AGENT_DEFAULTS:
+      raise ValueError(f"config.agent_defaults must be one of {sorted(AGENT_DEFAULTS)}, "
+                       f"got {self.agent_defaults}")
     try:   # the agent's config is built here so that a bad variant or --agent item fails first
-      agents_config.load(self.variant, dict(self.agent))
+      agents_config.load(self.variant, self.agent_overrides())
     except KeyError as e:
       raise ValueError(f"config.variant: {e.args[0]}") from None
     except (TypeError, ValueError) as e:
@@ -154,6 +168,10 @@ class TrainConfig:
     """Iterations between evaluations (eval_every env steps, rounded to whole iterations, >= 1)."""
     return max(1, round(self.eval_every / self.env_steps_per_iteration(env_episode_length)))
 
+  def agent_overrides(self) -> dict[str, Any]:
+    """The AgentConfig overrides of this run: `agent` over its defaults revision's pins."""
+    return {**AGENT_DEFAULTS[self.agent_defaults], **self.agent}
+
   def to_json(self) -> str:
     return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
 
@@ -164,8 +182,14 @@ class TrainConfig:
   @staticmethod
   def with_defaults(saved: dict[str, Any]) -> dict[str, Any]:
     """A saved config.json dict with the fields added since it was written at their defaults
-    (as JSON normalises them), so an older run compares equal to the config it was made with."""
-    return {**TrainConfig().json_dict(), **saved}
+    (as JSON normalises them), so an older run compares equal to the config it was made with; one
+    older than `agent_defaults` gets revision 1, the agent defaults it ran with."""
+    return {**TrainConfig().json_dict(), "agent_defaults": 1, **saved}
+
+  @classmethod
+  def from_saved(cls, saved: dict[str, Any]) -> "TrainConfig":
+    """The config of a saved config.json or checkpoint (`with_defaults` applied)."""
+    return cls.from_dict(cls.with_defaults(saved))
 
   @classmethod
   def from_dict(cls, d: dict[str, Any]) -> "TrainConfig":

@@ -146,7 +146,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   agent_factory = agent_factory or program.make_agent
   path, meta = checkpoint_path(args.logdir, args.checkpoint)
   try:
-    cfg = config_lib.TrainConfig.from_dict(meta["config"]).check()
+    cfg = config_lib.TrainConfig.from_saved(meta["config"]).check()
   except (KeyError, TypeError, ValueError) as e:
     raise checkpoint.CheckpointError(f"checkpoint {path} has an unusable config: {e}") from e
   ecfg = eval_config(cfg, args)
@@ -213,7 +213,7 @@ def default_out(args) -> str:
   """<logdir>/evals/<name>.json, named from the checkpoint's meta and the overrides (reads only
   meta.json, so an existing output is refused before any work)."""
   _, meta = checkpoint_path(args.logdir, args.checkpoint)
-  cfg = eval_config(config_lib.TrainConfig.from_dict(meta["config"]), args)
+  cfg = eval_config(config_lib.TrainConfig.from_saved(meta["config"]), args)
   return os.path.join(args.logdir, "evals", output_name(int(meta["iteration"]), cfg, args) + ".json")
 
 

@@ -120,7 +120,7 @@ def conv_floats(image_size: int, channels, kernel: int = 4, stride: int = 2, pat
 def update_activation_bytes(cfg) -> int:
   """One seed's update temporaries (the calibrated estimate of the module docstring)."""
   from mjx_infopower.agents import config as agents_config
-  acfg = agents_config.load(cfg.variant, dict(cfg.agent))
+  acfg = agents_config.load(cfg.variant, cfg.agent_overrides())
   def convs(part):   # float32 bytes per frame of the stack in the form "auto" picks for `part`
     patches = agents_config.resolve_conv_impl(acfg.conv_impl, part) in ("patches", "s2d")
     return UPDATE_COPIES * 4 * conv_floats(cfg.image_size, acfg.encoder_channels, patches=patches)

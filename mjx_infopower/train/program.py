@@ -77,7 +77,7 @@ def make_env(cfg: config_lib.TrainConfig, split: str):
 def make_agent(cfg: config_lib.TrainConfig, env):
   from mjx_infopower import agents
   return agents.make(cfg.variant, obs_shape=(cfg.image_size, cfg.image_size, 3),
-                     action_size=env.action_size, **cfg.agent)
+                     action_size=env.action_size, **cfg.agent_overrides())
 
 
 def make_train(cfg: config_lib.TrainConfig, env=None, eval_env=None, agent=None):
