@@ -69,10 +69,8 @@ def open_loop_latents(agent, params, batch, ks=()) -> dict:
   the prior's means (what imagination does, without its noise). Entry k is [E, L + 1 - k, D],
   row t the prediction for step t + k. One posterior pass; the roll advances every row at once,
   so rows past the episode's end (fed zero actions) are computed and dropped."""
-  embed = agent.nets.encoder.apply(params["model"]["encoder"], batch["obs"])
   rssm_params = params["model"]["rssm"]
-  state, _ = rssm.observe(agent.nets.rssm, rssm_params, embed, batch["action"], batch["first"],
-                          jax.random.PRNGKey(0), sample=False)
+  state = agent.posterior(params, batch)
   out, length = {0: rssm.feature(state)}, state["deter"].shape[1]
   eps = jnp.zeros(state["stoch"].shape)
   for j in range(1, max(ks, default=0) + 1):   # the episodes have no reset inside them (collect's `first`)

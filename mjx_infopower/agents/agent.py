@@ -142,13 +142,17 @@ class Agent:
       action = dists.tanh_gaussian_mode(mean)
     return post, action
 
-  def latents(self, params, batch):
-    """Posterior features [B, T, stoch + deter] (posterior means, deterministic) for `sim`."""
+  def posterior(self, params, batch):
+    """Posterior states {stoch, deter} [B, T, ...] of `batch` (means: deterministic)."""
     embed = self.nets.encoder.apply(params["model"]["encoder"], batch["obs"])
     post, _ = rssm.observe(self.nets.rssm, params["model"]["rssm"], embed, batch["action"],
                            batch["first"], jax.random.PRNGKey(0), sample=False,
                            unroll=self.config.scan_unroll)
-    return rssm.feature(post)
+    return post
+
+  def latents(self, params, batch):
+    """Posterior features [B, T, stoch + deter] (posterior means, deterministic) for `sim`."""
+    return rssm.feature(self.posterior(params, batch))
 
 
 def make(variant: str = "infopower-nwj", obs_shape=(64, 64, 3), action_size: int = 6,
