@@ -1,4 +1,4 @@
-"""`mjx-infopower` command line: `render`, `train`, `sweep`, `eval`, `plot`.
+"""`mjx-infopower` command line: `render`, `train`, `sweep`, `eval`, `export`, `plot`.
 
 Each subcommand's arguments are defined next to the code it runs (envs/preview.py, train/cli.py);
 this file only dispatches, so there is one source of truth per flag.
@@ -18,6 +18,7 @@ _COMMANDS = {
     "train": ("mjx_infopower.train.cli", "train agents (seeds vmapped in one program)"),
     "sweep": ("mjx_infopower.train.sweeps", "run one of the paper's experiments as a sweep"),
     "eval": ("mjx_infopower.train.eval_cli", "evaluate a run's checkpoint, under its own or other distractors"),
+    "export": ("mjx_infopower.train.export", "write a checkpoint's policy alone (params, keys) for eval elsewhere"),
     "plot": ("mjx_infopower.train.plot_cli", "learning curves and a summary of runs, side by side"),
 }
 # subcommands that compile nothing: no compilation-cache flags

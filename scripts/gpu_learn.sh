@@ -9,7 +9,8 @@
 # Carry [".whl", ".gpu_extra"] (scripts/make_gpu_extra.sh). Env: STEPS (100000), SEEDS (4),
 # EVAL_EPISODES (episodes per seed per evaluation, 5 by default: one episode, Dreamer's and the
 # config's default, swung seed 0 from 100 to 11 to 174 across three evaluations; the episodes run
-# in parallel, nearly free on a GPU), EXTRA (more train flags).
+# in parallel, nearly free on a GPU), EXTRA (more train flags), EXPORT (1: the finished runs'
+# policies too, see below).
 set -u
 budget=$1; shift
 [ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, dm_control
@@ -59,6 +60,12 @@ for r in "$@"; do
   [ -f runs/learn/$n/metrics.jsonl ] && cp runs/learn/$n/metrics.jsonl "$OUT/$n.metrics.jsonl"
   [ -f runs/learn/$n/curves.png ] && cp runs/learn/$n/curves.png "$OUT/$n.curves.png"
   [ -f runs/learn/$n/summary.json ] && cp runs/learn/$n/summary.json "$OUT/$n.summary.json"
+  # EXPORT=1: a finished run's policy too (`mjx-infopower export`: 1 + SEEDS files, ~10 MiB per seed
+  # for infopower-nwj), so it can be evaluated or probed on the CPU later; with 4 seeds one run's
+  # files then fill $OUT's 8
+  if [ -n "${EXPORT:-}" ] && python3 -c "import json,sys; sys.exit(not json.load(open('runs/learn/$n/summary.json'))['finished'])" 2>/dev/null; then
+    python3 -m mjx_infopower.cli export --logdir runs/learn/$n --out "$OUT/$n-policy" --overwrite 2>&1 | tail -2
+  fi
   [ -f runs/learn/$n.log ] && { echo "== $n"; tail -c 3000 runs/learn/$n.log | tr '\r' '\n' | tail -6; }
 done
 nvidia-smi --query-gpu=utilization.gpu,memory.used --format=csv,noheader

@@ -44,9 +44,9 @@ def main(argv=None) -> int:
     p.error(f"--seed-index {args.seed_index} is out of range: the run has {cfg.seeds} seed(s)")
   env = program.make_env(cfg, "train")
   agent = program.make_agent(cfg, env)
-  state = eval_cli.restore_agent(path, cfg, env, program.make_env(cfg, "test"), agent,
-                                 sharding.make_mesh(cfg.seeds))
-  params = jax.tree.map(lambda x: x[args.seed_index], state["agent"].params)
+  state = eval_cli.restore_policy(path, cfg, env, program.make_env(cfg, "test"), agent,
+                                  sharding.make_mesh(cfg.seeds))
+  params = jax.tree.map(lambda x: x[args.seed_index], state["params"])
   L = cfg.episode_len(env.episode_length)
   level = jnp.int32(eval_cli.seed_levels(cfg)[args.seed_index])
 

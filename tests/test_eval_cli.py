@@ -117,3 +117,68 @@ def test_eval_without_orbax_partial_restore_restores_all(run_dir, tmp_path, monk
     with open(out) as f:
       outs.append(json.load(f)["per_seed"])
   assert len(full) == 1 and outs[0] == outs[1]
+
+
+def test_export_holds_the_policy_alone_and_evaluates_as_the_checkpoint(run_dir, tmp_path, capsys):
+  """`mjx-infopower export` writes one params file per seed and export.json; `eval` of the export
+  gives the checkpoint's eval exactly (same params, same keys); an existing export is refused,
+  and a truncated or foreign params file, or another iteration, is a clear error."""
+  from mjx_infopower.train import export
+
+  def export_args(*argv):
+    p = argparse.ArgumentParser()
+    export.add_arguments(p)
+    return p.parse_args(list(argv))
+  out = str(tmp_path / "policy")
+  assert export.main(export_args("--logdir", run_dir, "--out", out), **_factories()) == 0
+  assert sorted(os.listdir(out)) == ["export.json", "params_seed0.msgpack", "params_seed1.msgpack"]
+  assert "2 seed(s): 3 files" in capsys.readouterr().out
+  assert export.main(export_args("--logdir", run_dir, "--out", out), **_factories()) == 2
+  assert "already exists" in capsys.readouterr().err
+
+  got = {}
+  for name, logdir in (("checkpoint", run_dir), ("export", out)):
+    path = str(tmp_path / f"{name}.json")
+    assert eval_cli.main(_args("--logdir", logdir, "--out", path, "--no-video"), **_factories()) == 0
+    with open(path) as f:
+      got[name] = json.load(f)
+  assert got["export"]["per_seed"] == got["checkpoint"]["per_seed"]
+  assert got["export"]["iteration"] == got["checkpoint"]["iteration"] == 5
+
+  assert eval_cli.main(_args("--logdir", out, "--checkpoint", "4", "--no-video"), **_factories()) == 2
+  assert "holds iteration 5 only" in capsys.readouterr().err
+  with open(os.path.join(out, "params_seed1.msgpack"), "r+b") as f:
+    f.truncate(100)
+  assert eval_cli.main(_args("--logdir", out, "--out", str(tmp_path / "t.json"), "--no-video"),
+                       **_factories()) == 2
+  assert "params_seed1.msgpack is unreadable" in capsys.readouterr().err
+  from flax import serialization                    # seed 1's file replaced by parameters of
+  with open(os.path.join(out, "params_seed0.msgpack"), "rb") as f:   # other shapes
+    tree = serialization.msgpack_restore(f.read())
+  tree = {k: v[..., :1] for k, v in tree.items()}
+  with open(os.path.join(out, "params_seed1.msgpack"), "wb") as f:
+    f.write(serialization.msgpack_serialize(tree))
+  assert eval_cli.main(_args("--logdir", out, "--out", str(tmp_path / "o.json"), "--no-video"),
+                       **_factories()) == 2
+  assert "params_seed1.msgpack holds parameters of other shapes" in capsys.readouterr().err
+
+
+def test_export_round_trips_the_real_agents_parameters(tmp_path):
+  """The real agent's nested parameter tree (2 seeds, tiny sizes) comes back from an export leaf
+  for leaf, with its keys."""
+  import jax
+  import numpy as np
+  from mjx_infopower import agents
+  from mjx_infopower.train import export
+  from mjx_infopower.train import sharding
+  agent = agents.make("infopower-nwj", (16, 16, 3), 2, **agents.DEBUG_OVERRIDES)
+  keys = jax.vmap(jax.random.PRNGKey)(np.arange(2))
+  params = jax.vmap(agent.init)(keys).params
+  meta = {"config": config.load("debug").json_dict(), "iteration": 7, "env_steps": 140}
+  export.write(str(tmp_path), meta, params, keys)
+  back = export.read(str(tmp_path), jax.eval_shape(agent.init, keys[0]).params,
+                     sharding.make_mesh(2))
+  assert jax.tree.structure(back["params"]) == jax.tree.structure(params)
+  jax.tree.map(np.testing.assert_array_equal, back["params"], params)
+  np.testing.assert_array_equal(back["rng"], keys)
+  assert export.read_meta(str(tmp_path), "7")["env_steps"] == 140

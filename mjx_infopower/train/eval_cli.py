@@ -3,6 +3,7 @@
     mjx-infopower eval --logdir runs/x                                  # newest checkpoint, as trained
     mjx-infopower eval --logdir runs/x --distractor shifted-agent --episodes 10
     mjx-infopower eval --logdir runs/x --level 1 --checkpoint 50 --video-dir ~/kinetics
+    mjx-infopower eval --logdir runs/x-policy      # an export (`mjx-infopower export`): params only
 
 It restores only the agent's part of the checkpoint (not the replay), builds the eval env from the
 run's config with the given overrides (distractor, level, grayscale, video folder, split), runs
@@ -28,6 +29,7 @@ from mjx_infopower import outputs
 from mjx_infopower.train import checkpoint
 from mjx_infopower.train import cli
 from mjx_infopower.train import config as config_lib
+from mjx_infopower.train import export
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,6 +60,8 @@ def checkpoint_path(logdir: str, which: str) -> tuple[str, dict]:
   """(path, meta) of checkpoint `which` ('latest' or an iteration number) of the run in `logdir`."""
   if not os.path.isdir(logdir):
     raise FileNotFoundError(f"logdir {logdir} does not exist")
+  if export.is_export(logdir):                 # `mjx-infopower export`'s output: one iteration
+    return logdir, export.read_meta(logdir, which)
   if which == "latest":
     return checkpoint.find(logdir)
   try:
@@ -116,6 +120,17 @@ def restore_agent(path: str, cfg: config_lib.TrainConfig, env, eval_env, agent, 
   return checkpoint.restore_fields(path, fields, whole_state)
 
 
+def restore_policy(path: str, cfg: config_lib.TrainConfig, env, eval_env, agent, mesh) -> dict:
+  """{"params": the seeds' parameters, "rng": their keys} from the checkpoint or export at `path`
+  (checkpoint_path's), laid out over `mesh`'s seed axis."""
+  import jax
+  if export.is_export(path):
+    one_seed = jax.eval_shape(agent.init, jax.random.PRNGKey(0)).params
+    return export.read(path, one_seed, mesh)
+  state = restore_agent(path, cfg, env, eval_env, agent, mesh)
+  return {"params": state["agent"].params, "rng": state["rng"]}
+
+
 def output_name(iteration: int, cfg: config_lib.TrainConfig, args) -> str:
   levels = _levels(cfg, args)
   level = f"L{levels[0]}" if len(set(levels)) == 1 else "Lper-seed"
@@ -161,7 +176,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
 
   mesh = sharding.make_mesh(cfg.seeds)
   sh = sharding.seed_sharding(mesh)
-  state = restore_agent(path, cfg, env, eval_env, agent, mesh)
+  state = restore_policy(path, cfg, env, eval_env, agent, mesh)
   levels = np.asarray(_levels(cfg, args), np.int32)
 
   def one_seed(constants, params, rng, level):
@@ -174,7 +189,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   t0 = time.time()
   # the videos as an input, as in training (not a constant compiled into the program)
   eval_v = sharding.jit_seeds_with_constants(one_seed, program.env_constants(eval_env), mesh)
-  out = sharding.to_host(eval_v(state["agent"].params, state["rng"], sharding.put(levels, sh)))
+  out = sharding.to_host(eval_v(state["params"], state["rng"], sharding.put(levels, sh)))
   seconds = time.time() - t0
   iteration = int(meta["iteration"])
   json_path = args.out or default_out(args)
