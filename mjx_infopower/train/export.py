@@ -43,7 +43,7 @@ def read_meta(path: str, which: str = "latest") -> dict:
   try:
     with open(file) as f:
       meta = json.load(f)
-    missing = [k for k in ("config", "iteration", "env_steps", "rng") if k not in meta]
+    missing = [k for k in ("config", "iteration", "env_steps", "seeds", "rng") if k not in meta]
     if missing:
       raise KeyError(f"no {missing}")
     iteration = int(meta["iteration"])
