@@ -24,6 +24,9 @@ EVAL_EPISODES=${EVAL_EPISODES:-5}
 pid_alive() { [ -f "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null; }   # pid_alive PIDFILE
 runner_alive() { pid_alive /tmp/learn_runner_$1.pid; }
 any_runner_alive() { local f; for f in /tmp/learn_runner_*.pid; do pid_alive "$f" && return 0; done; return 1; }
+# run_finished DIR: its summary.json says finished (a run stopped early, SIGTERM or Ctrl-C, writes
+# a summary too); also written into each runner script
+run_finished() { python3 -c "import json,sys; sys.exit(not json.load(open(sys.argv[1] + '/summary.json'))['finished'])" "$1" 2>/dev/null; }
 
 start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing its RUNs in order
   local name=$1; shift
@@ -31,11 +34,11 @@ start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing 
   cat > /tmp/learn_runner_$name.sh <<RUNNER
 #!/usr/bin/env bash
 echo \$\$ > /tmp/learn_runner_$name.pid
+$(declare -f run_finished)
 for r in $*; do
   IFS=: read task variant dist <<< "\$r"
   d=runs/learn/\$task-\$variant-\$dist
-  # skip only a finished run: a run stopped early (SIGTERM, Ctrl-C) writes a summary too
-  python3 -c "import json,sys; sys.exit(not json.load(open('\$d/summary.json'))['finished'])" 2>/dev/null && continue
+  run_finished \$d && continue   # skip only a finished run
   res=""; [ -d \$d ] && res="--resume"
   python3 -m mjx_infopower.cli train --task \$task --variant \$variant --distractor \$dist \
     --seeds $SEEDS --env-steps $STEPS --eval-episodes $EVAL_EPISODES --logdir \$d \$res $EXTRA >> runs/learn/\$task-\$variant-\$dist.log 2>&1
@@ -63,7 +66,7 @@ for r in "$@"; do
   # EXPORT=1: a finished run's policy too (`mjx-infopower export`: 1 + SEEDS files, ~10 MiB per seed
   # for infopower-nwj), so it can be evaluated or probed on the CPU later; with 4 seeds one run's
   # files then fill $OUT's 8
-  if [ -n "${EXPORT:-}" ] && python3 -c "import json,sys; sys.exit(not json.load(open('runs/learn/$n/summary.json'))['finished'])" 2>/dev/null; then
+  if [ -n "${EXPORT:-}" ] && run_finished runs/learn/$n; then
     python3 -m mjx_infopower.cli export --logdir runs/learn/$n --out "$OUT/$n-policy" --overwrite 2>&1 | tail -2
   fi
   [ -f runs/learn/$n.log ] && { echo "== $n"; tail -c 3000 runs/learn/$n.log | tr '\r' '\n' | tail -6; }
