@@ -150,6 +150,54 @@ def hlo_regions(hlo_text):
   return region
 
 
+# Instructions that launch no kernel of their own (loops and calls are walked into instead).
+_NO_KERNEL = {"parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all",
+              "partition-id", "replica-id", "opt-barrier", "add-dependency", "fusion-done"}
+
+
+def hlo_kernels(hlo_text):
+  """Kernel launches per call of the optimised HLO's entry, by region: each top-level kernel
+  instruction (a fusion, custom call, copy, ...) counted once per trip of the while loops around
+  it (XLA's `known_trip_count`; 1 where it is unknown), an async fusion pair once. Offline reading
+  of a saved `.hlo.txt` (`--hlo-kernels FILE`): a trace's event count, split by the code region
+  that emitted each kernel, without the trace."""
+  comps, entry, comp = collections.defaultdict(list), None, None
+  for line in hlo_text.splitlines():
+    head = re.match(r"^(ENTRY\s+)?%?([\w.\-]+)\s.*\{\s*$", line)
+    if head and not line[:1].isspace():   # a computation's header: at column 0, ends with "{"
+      comp = head.group(2)
+      entry = comp if head.group(1) else entry
+    elif line.startswith("}"):
+      comp = None
+    elif comp is not None and " = " in line:
+      comps[comp].append(line)
+
+  def walk(name):   # kernels per run of computation `name`, by region
+    counts = collections.Counter()
+    for line in comps.get(name, ()):
+      m = re.search(r" ([a-z][\w\-]*)\((?:%|\)|\d)", line[line.index(" = "):])
+      op = m.group(1) if m else None
+      if op == "while":
+        n = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
+        for key in ("body", "condition"):
+          for r, k in walk(re.search(key + r"=%?([\w.\-]+)", line).group(1)).items():
+            counts[r] += k * (int(n.group(1)) if n else 1)
+      elif op == "conditional":   # one branch runs: count the largest
+        branches = re.search(r"branch_computations=\{([^}]*)\}", line).group(1).split(",")
+        counts.update(max((walk(b.strip().lstrip("%")) for b in branches),
+                          key=lambda c: sum(c.values())))
+      elif op == "call":
+        counts.update(walk(re.search(r"to_apply=%?([\w.\-]+)", line).group(1)))
+      elif op and op not in _NO_KERNEL:
+        scope = _OPNAME.search(line)
+        counts[(_region(scope.group(1)) if scope else None) or "other"] += 1
+    return counts
+
+  if entry is None:
+    raise ValueError("no ENTRY computation in the HLO text")
+  return dict(walk(entry).most_common())
+
+
 def summarize_trace(trace_dir, regions, top=40):
   """Sum the newest trace's per-op events (those naming an `hlo_op`) by region."""
   files = sorted(glob.glob(os.path.join(trace_dir, "**", "*.json.gz"), recursive=True),
@@ -162,7 +210,7 @@ def summarize_trace(trace_dir, regions, top=40):
   pname = {e["pid"]: e.get("args", {}).get("name", "") for e in events
            if e.get("ph") == "M" and e.get("name") == "process_name"}
   dev_pids = {p for p, n in pname.items() if "GPU" in n or "TPU" in n}
-  by_region, by_kernel = collections.Counter(), collections.Counter()
+  by_region, by_kernel, n_region = collections.Counter(), collections.Counter(), collections.Counter()
   count, t_lo, t_hi, in_buffers = 0, float("inf"), 0.0, 0.0
   for e in events:
     args = e.get("args") or {}
@@ -177,6 +225,7 @@ def summarize_trace(trace_dir, regions, top=40):
     # the buffer and its name the fusion; cuBLAS / cuDNN kernels fall back to the buffer's region
     region = regions.get(e["name"]) or regions.get(op, "other")
     by_region[region] += e["dur"]
+    n_region[region] += 1
     in_buffers += e["dur"] if op.startswith("command_buffer") else 0.0
     by_kernel[f"{op} | {e['name']}"[:90]] += e["dur"]
     count += 1
@@ -185,6 +234,7 @@ def summarize_trace(trace_dir, regions, top=40):
   return {"file": files[-1], "processes": sorted(pname.values()), "events": count,
           "busy_us": busy, "span_us": (t_hi - t_lo) if count else 0.0,
           "by_region_us": dict(by_region.most_common()),
+          "by_region_kernels": {r: n_region[r] for r, _ in by_region.most_common()},
           "in_command_buffers_us": in_buffers,
           "top_kernels_us": dict(by_kernel.most_common(top))}
 
@@ -203,6 +253,8 @@ def main(argv=None):
   p.add_argument("--action-size", type=int, default=6)
   p.add_argument("--iters", type=int, default=10)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
+  p.add_argument("--hlo-kernels", metavar="FILE", help="only count the kernel launches of a saved "
+                 "optimised HLO (.hlo.txt, or .hlo.txt.gz) by region, loops' trip counts applied, and exit")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="AgentConfig override, value parsed as JSON (e.g. --set scan_unroll=5)")
   p.add_argument("--trace", action="store_true", help="device trace of the update (last config)")
@@ -211,6 +263,13 @@ def main(argv=None):
   p.add_argument("--out", default="profile.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  if args.hlo_kernels:
+    with (gzip.open if args.hlo_kernels.endswith(".gz") else open)(args.hlo_kernels, "rt") as f:
+      kernels = hlo_kernels(f.read())
+    print(f"{args.hlo_kernels}: {sum(kernels.values())} kernel launches per call")
+    for r, k in kernels.items():
+      print(f"  {r:14s} {k:7d}")
+    return
   outputs.check_new(p, args, args.out, os.path.splitext(args.out)[0] + ".hlo.txt")
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
@@ -276,8 +335,12 @@ def main(argv=None):
       print(f"\ntrace ({dtype}, {impl}, {max(s, 1)} seeds, {n} updates): {summ['events']} device "
             f"events, busy {summ['busy_us'] / n / 1e3:.2f} ms/update of "
             f"{summ['span_us'] / n / 1e3:.2f} ms span (on CPU: summed over threads)")
+      # kernels per update and their mean length: many short kernels (launch-bound) and a few
+      # long ones (the work itself) call for different fixes
       for k, v in summ["by_region_us"].items():
-        print(f"  {k:14s} {v / n / 1e3:8.2f} ms/update  {100 * v / max(summ['busy_us'], 1):5.1f}%")
+        nk = summ["by_region_kernels"][k]
+        print(f"  {k:14s} {v / n / 1e3:8.2f} ms/update  {100 * v / max(summ['busy_us'], 1):5.1f}%  "
+              f"{nk / n:7.0f} kernels/update, {v / max(nk, 1):7.1f} us each")
       share = summ["in_command_buffers_us"] / max(summ["busy_us"], 1)
       if share > 0.25:   # the thirtieth session's 8-seed trace: 66% under no scope
         print(f"  {100 * share:.0f}% of the busy time ran inside command buffers (CUDA graphs), "
