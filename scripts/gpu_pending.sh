@@ -2,7 +2,7 @@
 # The GPU measurements still owed (BENCHMARKS.md status table), in parts that each fit one lent-GPU
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
-# 8-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
+# one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
 # collected at once per iteration) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
@@ -89,16 +89,19 @@ case "${1:-1}" in
     --out "$OUT/train_bf16_u5_s8.json"
   ;;
 6)
-  # Where the 8-seed update's time goes, in bf16. The thirty-first session's f32 trace with
-  # command buffers off (H100: 96.94 ms per update, both of its predictions held) put behaviour
-  # learning at 47.9 ms (imagine 23.9 + behavior 24.0), the encoder at 30.6 and the posterior
-  # scan at 7.2: ~5,400 kernels per update at ~18 us each, 1.1 TB/s, 6.7 TFLOP/s, so memory-bound
-  # small kernels. bf16 halves their bytes. Prediction (H100): the bf16 update <= 75 ms (the
-  # H200's +34% at 8 seeds, twenty-ninth session), with imagine + behavior <= 35 ms and the
-  # encoder within 15% of its f32 30.6 ms (cuDNN's convs were already on tensor cores in TF32).
+  # Where the one-seed update's time goes (issue 3's 100 updates/s target: 83.7 at best, bf16 +
+  # unroll 15, H100). The 8-seed bf16 trace (thirty-sixth session, this part then: 67.84 ms, both
+  # time predictions held) counted ~5,600 kernels per update, 3,337 of them in `observe`'s scan
+  # (~1.9 us each) and 1,320 in `imagine`'s; at one seed the work shrinks 8x and the count stays,
+  # so the launches should dominate. Timed first with XLA's defaults (command buffers on), then
+  # traced with them off so each kernel keeps its scope (that inflates launch-bound parts).
+  # Prediction (H100): bf16 unroll 1 with defaults 15-17 ms (the thirtieth session's 62.1
+  # updates/s); traced, observe + imagine >= 50% of the busy time and >= 4,500 of the kernels.
+  timeout 150 python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update \
+    --conv-impl seedloop --out "$OUT/prof_s1_bf16.json"
   XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 200 \
-    python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 8 --parts update --trace --trace-iters 3 \
-    --conv-impl seedloop --out "$OUT/prof_s8_seedloop_bf16_nocmdbuf.json"
+    python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update --trace --trace-iters 5 \
+    --conv-impl seedloop --out "$OUT/prof_s1_bf16_nocmdbuf.json"
   ;;
 7)
   # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
