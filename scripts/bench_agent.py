@@ -121,6 +121,8 @@ def main(argv=None):
   p.add_argument("--action-size", type=int, default=6)
   p.add_argument("--inner", type=int, default=1, help="updates per jitted call (>1: lax.scan)")
   p.add_argument("--unroll", type=int, default=1, help="AgentConfig.scan_unroll")
+  p.add_argument("--hoist", default="0", help="comma-separated AgentConfig.hoist_scan_grads values "
+                 "(0/1): the scans' Dense weight gradients per step (0) or after the loop (1)")
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
@@ -151,9 +153,11 @@ def main(argv=None):
   flops = {}   # variant -> FLOPs per seed-update (the same for every conv form and dtype)
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
-                           args.dtypes.split(","), configs)
-  for variant, impl, dtype, s in grid:
-    r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl))
+                           args.dtypes.split(","), [bool(int(h)) for h in args.hoist.split(",")],
+                           configs)
+  for variant, impl, dtype, hoist, s in grid:
+    r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl, hoist_scan_grads=hoist))
+    r["hoist_scan_grads"] = hoist
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
     r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
@@ -163,7 +167,7 @@ def main(argv=None):
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    print(f"{variant[:16] + ':' + impl[:15]:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+    print(f"{variant[:16] + ':' + impl[:12] + (':h' if hoist else ''):32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
           f"{r['tflops_per_s']:8.2f}", flush=True)
     with open(args.out, "w") as f:   # after every row: a run cut by a time limit keeps its rows

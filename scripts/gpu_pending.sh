@@ -89,17 +89,24 @@ case "${1:-1}" in
     --out "$OUT/train_bf16_u5_s8.json"
   ;;
 6)
-  # Where the one-seed update's time goes (issue 3's 100 updates/s target: 83.7 at best, bf16 +
-  # unroll 15, H100). The 8-seed bf16 trace (thirty-sixth session, this part then: 67.84 ms, both
-  # time predictions held) counted ~5,600 kernels per update, 3,337 of them in `observe`'s scan
-  # (~1.9 us each) and 1,320 in `imagine`'s; at one seed the work shrinks 8x and the count stays,
-  # so the launches should dominate. Timed first with XLA's defaults (command buffers on), then
-  # traced with them off so each kernel keeps its scope (that inflates launch-bound parts).
-  # Prediction (H100): bf16 unroll 1 with defaults 15-17 ms (the thirtieth session's 62.1
-  # updates/s); traced, observe + imagine >= 50% of the busy time and >= 4,500 of the kernels.
-  timeout 150 python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update \
+  # The one-seed update (issue 3's 100 updates/s target: 83.7 at best, bf16 + unroll 15, H100).
+  # The 8-seed bf16 trace (thirty-sixth session, this part then: 67.84 ms, both time predictions
+  # held) counted ~5,600 kernels per update, 3,343 of them in `observe`'s scan (~1.9 us each) and
+  # 1,410 in `imagine`'s; at one seed the work shrinks 8x and the count stays, so the launches
+  # should dominate.
+  # First AgentConfig.hoist_scan_grads (new, off by default: the scans' Dense weight gradients as
+  # one GEMM after the backward loop, ~8-12 fewer kernels per observe step by the HLO), off and
+  # on, at one seed and at 8 with the fastest settings. Prediction (H100): one seed 5-12% faster
+  # with it (11.95 ms -> 10.5-11.4), 8 seeds within +-3% (work-bound there).
+  # Then the one-seed update timed with XLA's defaults (command buffers on) and traced with them
+  # off so each kernel keeps its scope (that inflates launch-bound parts). Prediction: bf16
+  # unroll 1 with defaults 15-17 ms (the thirtieth session's 62.1 updates/s); traced, observe +
+  # imagine >= 50% of the busy time and >= 4,500 of the kernels.
+  timeout 240 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
+    --unroll 15 --hoist 0,1 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_hoist.json"
+  timeout 120 python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update \
     --conv-impl seedloop --out "$OUT/prof_s1_bf16.json"
-  XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 200 \
+  XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 180 \
     python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update --trace --trace-iters 5 \
     --conv-impl seedloop --out "$OUT/prof_s1_bf16_nocmdbuf.json"
   ;;

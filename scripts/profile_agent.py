@@ -172,6 +172,8 @@ def hlo_kernels(hlo_text):
     elif comp is not None and " = " in line:
       comps[comp].append(line)
 
+  regions = hlo_regions(hlo_text)
+
   def walk(name):   # kernels per run of computation `name`, by region
     counts = collections.Counter()
     for line in comps.get(name, ()):
@@ -188,9 +190,8 @@ def hlo_kernels(hlo_text):
                           key=lambda c: sum(c.values())))
       elif op == "call":
         counts.update(walk(re.search(r"to_apply=%?([\w.\-]+)", line).group(1)))
-      elif op and op not in _NO_KERNEL:
-        scope = _OPNAME.search(line)
-        counts[(_region(scope.group(1)) if scope else None) or "other"] += 1
+      elif op and op not in _NO_KERNEL:   # attributed as the trace summary does (hlo_regions)
+        counts[regions.get(re.match(r"\s*(?:ROOT\s+)?%?([\w.\-]+)", line).group(1), "other")] += 1
     return counts
 
   if entry is None:

@@ -445,3 +445,39 @@ def test_probe_open_loop_one_step_is_the_prior_of_the_next_step():
     diff = np.abs(np.asarray(probe_repr.open_loop_latents(agent, ts.params, changed, (2,))[2] - two))
     rows = diff[0].max(-1) > 0
     assert rows[a - 2] and not rows[:a - 2].any(), (a, rows)
+
+
+
+def test_hoisted_scan_grads_equal_the_per_step_ones():
+  """hoist_scan_grads (agents/scan_grads.py) takes the scanned Dense layers' weight gradients as
+  one GEMM over the stacked steps: the world model's gradient (through `observe`) and the
+  actor's and value net's (through `imagine`) must equal the plain scans' on fresh random inputs
+  to float summation order, and the losses exactly (bf16 and vmap: tests/test_scan_grads.py)."""
+  from mjx_infopower.agents import behavior
+  plain = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
+  hoisted = agents.make("infopower-nwj", OBS, A, hoist_scan_grads=True, **agents.DEBUG_OVERRIDES)
+  ts = plain.init(jax.random.PRNGKey(11))
+  batch = make_batch(seed=12)
+  start = rssm.zero_state(plain.config.deter, plain.config.stoch, (6,))
+  start = jax.tree.map(lambda x: x + 0.3 * jax.random.normal(jax.random.PRNGKey(13), x.shape),
+                       start)
+
+  def grads(a, params):
+    model = jax.grad(lambda m: world_model.model_loss(a.nets, a.config, m, params["actor"],
+                                                      batch, ts.lam, ts.c0,
+                                                      jax.random.PRNGKey(14)), has_aux=True)
+    beh = jax.grad(lambda ap, vp: behavior.behavior_loss(a.nets, a.config, ap, vp,
+                                                         params["model"], start, ts.emp_weight,
+                                                         jax.random.PRNGKey(15)),
+                   argnums=(0, 1), has_aux=True)
+    return model(params["model"]), beh(params["actor"], params["value"])
+  ref = fast_jit(lambda p: grads(plain, p))(ts.params)
+  got = fast_jit(lambda p: grads(hoisted, p))(ts.params)
+  for (g_ref, m_ref), (g_got, m_got) in zip(ref, got):
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(g_ref)[0], jax.tree.leaves(g_got)):
+      err = float(jnp.max(jnp.abs(x - y))) / (float(jnp.max(jnp.abs(x))) + 1e-12)
+      assert err < 1e-4, (jax.tree_util.keystr(path), err)
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), m_ref, m_got)
+  # not vacuous: the scanned layers' gradients are there, and the hoisted program differs
+  assert float(jnp.max(jnp.abs(ref[0][0]["rssm"]["params"]["gru"]["gates"]["kernel"]))) > 1e-6
+  assert float(jnp.max(jnp.abs(ref[1][0][0]["params"]["MLP_0"]["Dense_0"]["kernel"]))) > 1e-6

@@ -43,9 +43,10 @@ def lambda_return(reward, value, bootstrap, discount: float, lambda_: float):
   return returns
 
 
-def make_policy(nets, actor_params):
-  """policy(feat, eps) -> (action, log_prob): a reparameterised tanh-Gaussian sample."""
-  def policy(feat, eps):
+def make_policy(nets):
+  """policy(actor_params, feat, eps) -> (action, log_prob): a reparameterised tanh-Gaussian
+  sample."""
+  def policy(actor_params, feat, eps):
     mean, std = nets.actor.apply(actor_params, feat)
     return dists.tanh_gaussian_from_noise(eps, mean, std)
   return policy
@@ -64,8 +65,8 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   H = cfg.horizon
   with jax.named_scope("imagine"):
     states, actions, log_pi = rssm.imagine(nets.rssm, model_params["rssm"], start,
-                                           make_policy(nets, actor_params), H,
-                                           nets.actor.action_size, rng, cfg.scan_unroll)
+                                           make_policy(nets), H, nets.actor.action_size, rng,
+                                           cfg.scan_unroll, actor_params, cfg.hoist_scan_grads)
   feat = rssm.feature(states)                                                  # [H + 1, N, D]
   N = feat.shape[1]
   reward = nets.reward.apply(model_params["reward"], feat[1:])[..., 0]         # [H, N]

@@ -146,6 +146,11 @@ class AgentConfig:
   # --- compute ---
   compute_dtype: str = "float32"  # "bfloat16": activations in bf16, params and losses in f32
   scan_unroll: int = 1            # lax.scan unroll of the time / imagination loops (speed only)
+  hoist_scan_grads: bool = False  # the weight gradients of the Dense layers inside the observe
+                                  # and imagine scans as one GEMM over the stacked steps after
+                                  # the backward loop, not one per step (agents/scan_grads.py;
+                                  # speed only: fewer kernels per step, same values to float
+                                  # summation order)
   conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
                                   # (resolve_conv_impl: on a GPU the encoder's seedloop and the
                                   # decoder's patches, patches elsewhere) |

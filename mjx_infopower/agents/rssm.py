@@ -17,6 +17,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mjx_infopower.agents import scan_grads
+
 State = dict
 
 
@@ -117,14 +119,15 @@ def reset_where(first, state: State, action, zero: State):
 
 
 def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = True,
-            unroll: int = 1):
+            unroll: int = 1, hoist_grads: bool = False):
   """Posterior and prior over a batch of sequences, one lax.scan over time.
 
   embeds [B, T, E], actions [B, T, A] (action[t] led to obs[t]), firsts bool [B, T].
   The state before t = 0 is zero (as at an episode start); sample=False uses the means. The scan
   carries only the recurrence (GRU and posterior); the embedding projection before it and the
   prior's statistics after it run batched over B x T. Returns (post, prior), dicts of [B, T, .]
-  arrays (the prior without a sample: training needs only its mean and std).
+  arrays (the prior without a sample: training needs only its mean and std). `hoist_grads`: the
+  scan's Dense weight gradients taken after the backward loop (scan_grads.py; same values).
   """
   B, T = firsts.shape
   assert embeds.shape[:2] == (B, T) and actions.shape[:2] == (B, T), (
@@ -133,36 +136,39 @@ def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = Tru
   swap = lambda x: jnp.swapaxes(x, 0, 1)
   proj = rssm.apply(params, swap(embeds), method=RSSM.embed_proj)               # [T, B, hidden]
 
-  def step(state, inp):
+  def step(p, state, inp):
     proj, action, first, eps = inp
     state, action = reset_where(first, state, action, zero)
-    deter = rssm.apply(params, state, action, method=RSSM.deter_step)
-    mean, std = rssm.apply(params, deter, proj, method=RSSM.post_stats)
+    deter = rssm.apply(p, state, action, method=RSSM.deter_step)
+    mean, std = rssm.apply(p, deter, proj, method=RSSM.post_stats)
     post = {"deter": deter, "stoch": mean + std * eps, "mean": mean, "std": std}
     return post, post
 
   shape = (T, B, rssm.stoch)
   eps = jax.random.normal(rng, shape) if sample else jnp.zeros(shape)
-  _, post = jax.lax.scan(step, zero, (proj, swap(actions), swap(firsts), eps), unroll=unroll)
+  _, post = scan_grads.scan(step, params, zero, (proj, swap(actions), swap(firsts), eps),
+                            unroll=unroll, hoist=hoist_grads, name="observe")
   post = jax.tree.map(swap, post)
   mean, std = rssm.apply(params, post["deter"], method=RSSM.prior_stats)
   return post, {"deter": post["deter"], "mean": mean, "std": std}
 
 
 def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, action_size: int,
-            rng, unroll: int = 1):
+            rng, unroll: int = 1, policy_params=None, hoist_grads: bool = False):
   """Roll the prior forward `horizon` steps from `start` (dict of [N, .]) with actions from
-  `policy(feat, eps) -> (action, log_prob)` (eps [N, A] standard normal); one lax.scan
-  (Dreamer's imagine_ahead), all noise drawn before it.
+  `policy(policy_params, feat, eps) -> (action, log_prob)` (eps [N, A] standard normal); one
+  lax.scan (Dreamer's imagine_ahead), all noise drawn before it. `hoist_grads`: the gradients of
+  the Dense layers among `policy_params` taken after the backward loop (scan_grads.py; same
+  values); the world model's `params` are constants here either way.
 
   Returns (states, actions, log_probs): states [H + 1, N, .] including the start at index 0;
   actions[k] and log_probs[k] ([H, N, A] and [H, N]) were taken in states[k], leading to
   states[k + 1]. Gradients flow through the actions into the dynamics (the actor's gradient);
   the policy sees the feature with stop_gradient, as Dreamer.
   """
-  def step(state, eps):
+  def step(pp, state, eps):
     eps_act, eps_img = eps
-    action, log_prob = policy(jax.lax.stop_gradient(feature(state)), eps_act)
+    action, log_prob = policy(pp, jax.lax.stop_gradient(feature(state)), eps_act)
     succ = rssm.apply(params, state, action, eps_img, method=RSSM.img_step)
     return succ, (succ, action, log_prob)
 
@@ -170,6 +176,8 @@ def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, ac
   k_act, k_img = jax.random.split(rng)
   eps = (jax.random.normal(k_act, (horizon, n, action_size)),
          jax.random.normal(k_img, (horizon, n, rssm.stoch)))
-  _, (states, actions, log_probs) = jax.lax.scan(step, start, eps, unroll=unroll)
+  _, (states, actions, log_probs) = scan_grads.scan(step, policy_params, start, eps,
+                                                    unroll=unroll, hoist=hoist_grads,
+                                                    name="imagine")
   states = jax.tree.map(lambda s0, s: jnp.concatenate([s0[None], s], 0), start, states)
   return states, actions, log_probs

@@ -119,7 +119,7 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
     embed = nets.encoder.apply(model_params["encoder"], obs)                     # [B, T, E]
   with jax.named_scope("observe"):
     post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs,
-                               unroll=cfg.scan_unroll)
+                               unroll=cfg.scan_unroll, hoist_grads=cfg.hoist_scan_grads)
   feat = rssm.feature(post)                                                      # [B, T, D]
   metrics = {}
 

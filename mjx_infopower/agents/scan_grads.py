@@ -1,0 +1,149 @@
+"""`lax.scan` whose flax Dense layers get their weight gradients once, after the backward loop.
+
+JAX's transpose of a scan accumulates the cotangent of every closed-over weight inside the
+backward loop: for each `nn.Dense` applied in the step, one GEMM x_t^T g_t, one add into the
+carried sum, one bias reduction and one add, every step (an 8-seed update's optimised HLO on an
+H100, thirty-sixth session: 16 of the ~35 kernels of each backward step of `observe`). Summed over
+the steps that is one GEMM over the stacked steps, dW = sum_t x_t^T g_t = X^T G. `scan(...,
+hoist=True)` computes it that way:
+
+  * the forward runs the step with every Dense whose kernel is a leaf of `params` intercepted
+    (`flax.linen.intercept_methods`): its input x_t is recorded as a scan output and a zero "tap"
+    (a scan input) is added to its output, so the backward scan yields g_t = dL/dy_t as the tap's
+    cotangent;
+  * inside the loop those Dense params are constants (the backward loop computes no weight
+    gradient for them); every other leaf of `params` keeps JAX's usual gradient;
+  * after the loop dW = X^T G and db = sum G, one GEMM and one reduction per Dense call site.
+
+The result and every gradient equal `jax.lax.scan`'s up to float summation order (tests/
+test_agents.py compares them on fresh random inputs). Used by `rssm.observe` and `rssm.imagine`
+when `AgentConfig.hoist_scan_grads`; it pays where the update is launch-bound (one seed on a GPU).
+"""
+
+from __future__ import annotations
+
+import collections
+from typing import Any, Callable
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+
+def _dense_interceptor(params, on_dense):
+  """An intercept_methods hook calling on_dense(key, kernel_index, bias_index, x, y) -> y' for each
+  nn.Dense call whose kernel is a leaf of `params` (found by identity: flax hands a module the
+  very arrays of the variables passed to `apply`); key = (kernel_index, call number this step)."""
+  index = {id(leaf): i for i, leaf in enumerate(jax.tree.leaves(params))}
+  calls = collections.Counter()
+
+  def hook(next_fun, args, kwargs, context):
+    mod = context.module
+    if not (isinstance(mod, nn.Dense) and context.method_name == "__call__"):
+      return next_fun(*args, **kwargs)
+    variables = mod.variables.get("params", {})
+    k = index.get(id(variables.get("kernel")))
+    if k is None:   # a Dense whose params are not `params`' leaves: left as it is
+      return next_fun(*args, **kwargs)
+    if len(args) != 1 or kwargs or mod.dot_general is not None or mod.dot_general_cls is not None:
+      raise ValueError(f"scan_grads: Dense {mod.name!r} called in an unsupported form")
+    b = index[id(variables["bias"])] if mod.use_bias else None
+    key = (k, calls[k])
+    calls[k] += 1
+    kernel = variables["kernel"]
+    x = jnp.asarray(args[0])
+    x = x.astype(mod.dtype or jnp.result_type(x, kernel))   # what Dense multiplies (promote_dtype)
+    return on_dense(key, k, b, x, next_fun(*args, **kwargs))
+
+  return hook
+
+
+def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
+         hoist: bool = True, name: str | None = None):
+  """lax.scan(lambda c, x: step(params, c, x), carry, xs, unroll=unroll); with `hoist`, the
+  gradients of the Dense layers whose params are leaves of `params` are taken after the loop.
+  `name`: a jax.named_scope for the backward pass, which JAX traces outside the caller's scopes
+  (profile_agent.py attributes kernels by scope)."""
+  if not hoist:
+    return jax.lax.scan(lambda c, x: step(params, c, x), carry, xs, unroll=unroll)
+  leaves, treedef = jax.tree.flatten(params)
+  length = jax.tree.leaves(xs)[0].shape[0]
+
+  # Each Dense call site of one step: its output's shape and dtype and its kernel / bias leaves.
+  sites = {}
+
+  def discover(leaves_, carry_, x_):
+    def on_dense(key, k, b, x, y):
+      sites[key] = (jax.ShapeDtypeStruct(y.shape, y.dtype), k, b)
+      return y
+    p = jax.tree.unflatten(treedef, leaves_)
+    with nn.intercept_methods(_dense_interceptor(p, on_dense)):
+      return step(p, carry_, x_)
+
+  spec = lambda a, drop=0: jax.ShapeDtypeStruct(jnp.shape(a)[drop:], jnp.result_type(a))
+  jax.eval_shape(discover, jax.tree.map(spec, leaves), jax.tree.map(spec, carry),
+                 jax.tree.map(lambda a: spec(a, 1), xs))
+  dense = sorted({k for _, k, _ in sites.values()} | {b for _, _, b in sites.values() if b is not None})
+  rest = [i for i in range(len(leaves)) if i not in dense]
+
+  def tapped(dense_leaves, rest_leaves, carry_, xs_, taps):
+    """The scan with the Dense params as constants, a tap on each Dense output, and each Dense
+    input recorded: returns (carry, ys), {site: X [T, ...]}."""
+    merged = [None] * len(leaves)
+    for i, v in zip(dense, dense_leaves):
+      merged[i] = v
+    for i, v in zip(rest, rest_leaves):
+      merged[i] = v
+    p = jax.tree.unflatten(treedef, merged)
+
+    def body(c, inp):
+      x_t, tap_t = inp
+      inputs = {}
+
+      def on_dense(key, k, b, x, y):
+        inputs[key] = x
+        return y + tap_t[key].astype(y.dtype)
+      with nn.intercept_methods(_dense_interceptor(p, on_dense)):
+        c, y = step(p, c, x_t)
+      return c, (y, inputs)
+
+    c, (ys, inputs) = jax.lax.scan(body, carry_, (xs_, taps), unroll=unroll)
+    return (c, ys), inputs
+
+  @jax.custom_vjp
+  def run(leaves_, carry_, xs_):
+    p = jax.tree.unflatten(treedef, leaves_)
+    return jax.lax.scan(lambda c, x: step(p, c, x), carry_, xs_, unroll=unroll)
+
+  def run_fwd(leaves_, carry_, xs_):
+    taps = {key: jnp.zeros((length,) + s.shape, s.dtype) for key, (s, _, _) in sites.items()}
+    dense_leaves = [leaves_[i] for i in dense]
+    out, vjp_fn, inputs = jax.vjp(
+        lambda r, c, x, t: tapped(dense_leaves, r, c, x, t), [leaves_[i] for i in rest],
+        carry_, xs_, taps, has_aux=True)
+    return out, (vjp_fn, inputs)
+
+  def run_bwd(res, g):
+    return (jax.named_call(_bwd, name=name) if name else _bwd)(res, g)
+
+  def _bwd(res, g):
+    vjp_fn, inputs = res
+    d_rest, d_carry, d_xs, d_taps = vjp_fn(g)
+    grads = [None] * len(leaves)
+    for i, d in zip(rest, d_rest):
+      grads[i] = d
+    for key, (_, k, b) in sites.items():
+      x, gy = inputs[key], d_taps[key]
+      x2 = x.reshape(-1, x.shape[-1])
+      g2 = gy.reshape(-1, gy.shape[-1])
+      dw = jnp.dot(x2.T, g2.astype(x2.dtype), preferred_element_type=jnp.float32)
+      grads[k] = dw if grads[k] is None else grads[k] + dw
+      if b is not None:
+        db = jnp.sum(g2.astype(jnp.float32), 0)
+        grads[b] = db if grads[b] is None else grads[b] + db
+    grads = [g_.astype(leaf.dtype) if g_ is not None else jnp.zeros_like(leaf)
+             for g_, leaf in zip(grads, leaves)]
+    return grads, d_carry, d_xs
+
+  run.defvjp(run_fwd, run_bwd)
+  return run(leaves, carry, xs)
