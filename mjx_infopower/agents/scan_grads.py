@@ -62,11 +62,12 @@ def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
          hoist: bool = True, name: str | None = None):
   """lax.scan(lambda c, x: step(params, c, x), carry, xs, unroll=unroll); with `hoist`, the
   gradients of the Dense layers whose params are leaves of `params` are taken after the loop.
-  `name`: a jax.named_scope for the backward pass, which JAX traces outside the caller's scopes
-  (profile_agent.py attributes kernels by scope)."""
+  `name`: the backward pass's ops are named under it (jax.named_call): JAX traces a custom_vjp's
+  backward outside the caller's named scopes, by which profile_agent.py attributes kernels."""
   if not hoist:
     return jax.lax.scan(lambda c, x: step(params, c, x), carry, xs, unroll=unroll)
   leaves, treedef = jax.tree.flatten(params)
+  dtypes = [jnp.result_type(leaf) for leaf in leaves]
   length = jax.tree.leaves(xs)[0].shape[0]
 
   # Each Dense call site of one step: its output's shape and dtype and its kernel / bias leaves.
@@ -83,7 +84,8 @@ def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
   spec = lambda a, drop=0: jax.ShapeDtypeStruct(jnp.shape(a)[drop:], jnp.result_type(a))
   jax.eval_shape(discover, jax.tree.map(spec, leaves), jax.tree.map(spec, carry),
                  jax.tree.map(lambda a: spec(a, 1), xs))
-  dense = sorted({k for _, k, _ in sites.values()} | {b for _, _, b in sites.values() if b is not None})
+  dense = sorted({k for _, k, _ in sites.values()}
+                 | {b for _, _, b in sites.values() if b is not None})
   rest = [i for i in range(len(leaves)) if i not in dense]
 
   def tapped(dense_leaves, rest_leaves, carry_, xs_, taps):
@@ -141,9 +143,7 @@ def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
       if b is not None:
         db = jnp.sum(g2.astype(jnp.float32), 0)
         grads[b] = db if grads[b] is None else grads[b] + db
-    grads = [g_.astype(leaf.dtype) if g_ is not None else jnp.zeros_like(leaf)
-             for g_, leaf in zip(grads, leaves)]
-    return grads, d_carry, d_xs
+    return [g_.astype(dt) for g_, dt in zip(grads, dtypes)], d_carry, d_xs   # every leaf has one
 
   run.defvjp(run_fwd, run_bwd)
   return run(leaves, carry, xs)
