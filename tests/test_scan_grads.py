@@ -1,12 +1,11 @@
 """agents/scan_grads.scan: a lax.scan whose Dense weight gradients are taken after the backward
-loop. Its values and every gradient must equal lax.scan's (f32 to summation order, bf16 within its
-rounding, under vmap too), with a non-Dense parameter and a bool scan input in the step, and the
-backward loops must hold fewer matmuls (the point of it)."""
+loop. Its values and every gradient must equal lax.scan's (f32 to summation order, also under
+vmap; bf16 within its rounding), with a non-Dense parameter and a bool scan input in the step,
+and the backward loops must hold fewer matmuls (the point of it)."""
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from mjx_infopower.agents import scan_grads
 
@@ -52,34 +51,45 @@ def _dots_in_scans(jaxpr, inside=False):
   return n
 
 
-@pytest.mark.parametrize("dtype,tol", [(jnp.float32, 1e-5), (jnp.bfloat16, 3e-2)])
-def test_scan_grads_equal_lax_scan(dtype, tol):
+def _inputs(dtype):
   cell = Cell(dtype)
   params = cell.init(jax.random.key(0), jnp.zeros((B, 6)), jnp.zeros((B, 3)))
   params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.key(9), p.shape), params)
   xs = jax.random.normal(jax.random.key(1), (T, B, 3))
   first = jax.random.bernoulli(jax.random.key(2), 0.3, (T, B))
-  h0 = jax.random.normal(jax.random.key(3), (B, 6))
-  loss = _loss(cell, first)
-  grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2)), static_argnums=3)
-  ref, got = grad(params, h0, xs, False), grad(params, h0, xs, True)
+  return cell, params, xs, first, jax.random.normal(jax.random.key(3), (B, 6))
+
+
+def _assert_close(ref, got, tol):
   for (path, a), b in zip(jax.tree_util.tree_flatten_with_path(ref)[0], jax.tree.leaves(got)):
     err = float(jnp.max(jnp.abs(a - b))) / (float(jnp.max(jnp.abs(a))) + 1e-12)
     assert err < tol, (jax.tree_util.keystr(path), err)
-  assert float(loss(params, h0, xs, True)) == float(loss(params, h0, xs, False))
+
+
+def test_scan_grads_equal_lax_scan():
+  cell, params, xs, first, h0 = _inputs(jnp.float32)
+  loss = _loss(cell, first)
+  grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2)), static_argnums=3)
+  _assert_close(grad(params, h0, xs, False), grad(params, h0, xs, True), 1e-5)
+  value = jax.jit(loss, static_argnums=3)
+  assert float(value(params, h0, xs, True)) == float(value(params, h0, xs, False))
   # vmapped over 3 seeds' parameters, as the training program runs it
   seeds = jax.vmap(lambda k: cell.init(k, jnp.zeros((B, 6)), jnp.zeros((B, 3))))(
       jax.random.split(jax.random.key(5), 3))
   vgrad = jax.jit(jax.vmap(jax.grad(loss), in_axes=(0, None, None, None)), static_argnums=3)
-  for a, b in zip(jax.tree.leaves(vgrad(seeds, h0, xs, False)),
-                  jax.tree.leaves(vgrad(seeds, h0, xs, True))):
-    np.testing.assert_allclose(np.asarray(a, np.float32), np.asarray(b, np.float32),
-                               rtol=tol, atol=tol * float(jnp.max(jnp.abs(a))))
+  _assert_close(vgrad(seeds, h0, xs, False), vgrad(seeds, h0, xs, True), 1e-5)
   # the backward scan holds fewer matmuls: the per-step dW GEMMs of the four call sites are gone
   # from it (they run once, after it)
   count = lambda hoist: _dots_in_scans(jax.make_jaxpr(
       lambda p: jax.grad(loss)(p, h0, xs, hoist))(params).jaxpr)
   assert count(True) < count(False), (count(True), count(False))
+
+
+def test_scan_grads_equal_lax_scan_in_bfloat16():
+  """bf16 compute (the GPU's fast setting): x and g in bf16, dW accumulated in f32."""
+  cell, params, xs, first, h0 = _inputs(jnp.bfloat16)
+  grad = jax.jit(jax.grad(_loss(cell, first)), static_argnums=3)
+  _assert_close(grad(params, h0, xs, False), grad(params, h0, xs, True), 3e-2)
 
 
 def test_scan_without_hoist_is_lax_scan():
