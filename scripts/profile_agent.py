@@ -4,6 +4,7 @@ aggregated by the code region that issued each kernel.
 
     python scripts/profile_agent.py --variant infopower-nwj --seeds 0,4 --trace --out prof.json
     python scripts/profile_agent.py --small --batch 4 --length 8 --iters 2 --trace   # CPU smoke
+    python scripts/profile_agent.py --hlo-kernels prof.hlo.txt   # kernels per region, offline
 
 Parts (each includes its own backward pass):
   encoder   d/dparams sum(encoder(obs))            conv stack on B*T frames
