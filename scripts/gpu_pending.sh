@@ -92,7 +92,7 @@ case "${1:-1}" in
   # The one-seed update (issue 3's 100 updates/s target: 83.7 at best, bf16 + unroll 15, H100).
   # The 8-seed bf16 trace (thirty-sixth session, this part then: 67.84 ms, both time predictions
   # held) counted ~5,600 kernels per update, 3,343 of them in `observe`'s scan (~1.9 us each) and
-  # 1,410 in `imagine`'s; at one seed the work shrinks 8x and the count stays, so the launches
+  # 1,395 in `imagine`'s; at one seed the work shrinks 8x and the count stays, so the launches
   # should dominate.
   # First AgentConfig.hoist_scan_grads (new, off by default: the scans' Dense weight gradients as
   # one GEMM after the backward loop, ~8-12 fewer kernels per observe step by the HLO), off and

@@ -121,6 +121,9 @@ def _region(text):
 
 
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+)\s*=.*?(?:calls=%?([\w.\-]+))?.*$")
+# A computation's header: at column 0 (instructions are indented), ending with "{"; group 1 is
+# "ENTRY " for the entry computation, group 2 the name. (Its types may hold "/*index=5*/".)
+_HEADER = re.compile(r"^(ENTRY\s+)?%?([\w.\-]+)\s.*\{\s*$")
 _OPNAME = re.compile(r'op_name="([^"]*)"')
 
 
@@ -129,9 +132,9 @@ def hlo_regions(hlo_text):
   takes the most common region among its fused computation's instructions."""
   comp, by_comp, region, calls = None, collections.defaultdict(collections.Counter), {}, {}
   for line in hlo_text.splitlines():
-    head = re.match(r"^\s*(?:ENTRY\s+)?%?([\w.\-]+)\s.*\{\s*$", line)
-    if head and "=" not in line.split("{")[0]:
-      comp = head.group(1)
+    head = _HEADER.match(line)
+    if head:
+      comp = head.group(2)
       continue
     m = _INSTR.match(line)
     if not m:
@@ -164,8 +167,8 @@ def hlo_kernels(hlo_text):
   that emitted each kernel, without the trace."""
   comps, entry, comp = collections.defaultdict(list), None, None
   for line in hlo_text.splitlines():
-    head = re.match(r"^(ENTRY\s+)?%?([\w.\-]+)\s.*\{\s*$", line)
-    if head and not line[:1].isspace():   # a computation's header: at column 0, ends with "{"
+    head = _HEADER.match(line)
+    if head:
       comp = head.group(2)
       entry = comp if head.group(1) else entry
     elif line.startswith("}"):
@@ -192,7 +195,7 @@ def hlo_kernels(hlo_text):
       elif op == "call":
         counts.update(walk(re.search(r"to_apply=%?([\w.\-]+)", line).group(1)))
       elif op and op not in _NO_KERNEL:   # attributed as the trace summary does (hlo_regions)
-        counts[regions.get(re.match(r"\s*(?:ROOT\s+)?%?([\w.\-]+)", line).group(1), "other")] += 1
+        counts[regions.get(_INSTR.match(line).group(1), "other")] += 1
     return counts
 
   if entry is None:
