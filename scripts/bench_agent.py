@@ -167,7 +167,8 @@ def main(argv=None):
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    print(f"{variant[:16] + ':' + impl[:12] + (':h' if hoist else ''):32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
+    label = variant[:16] + ":" + impl[:12] + (":h" if hoist else "")   # :h = hoist_scan_grads
+    print(f"{label:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
           f"{r['tflops_per_s']:8.2f}", flush=True)
     with open(args.out, "w") as f:   # after every row: a run cut by a time limit keeps its rows

@@ -473,11 +473,15 @@ def test_hoisted_scan_grads_equal_the_per_step_ones():
     return model(params["model"]), beh(params["actor"], params["value"])
   ref = fast_jit(lambda p: grads(plain, p))(ts.params)
   got = fast_jit(lambda p: grads(hoisted, p))(ts.params)
+  from tests.test_scan_grads import _dots_in_scans   # fewer matmuls inside the backward scans
+  dots = {a: _dots_in_scans(jax.make_jaxpr(lambda p: grads(a, p))(ts.params).jaxpr)
+          for a in (plain, hoisted)}
+  assert dots[hoisted] < dots[plain], dots
   for (g_ref, m_ref), (g_got, m_got) in zip(ref, got):
     for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(g_ref)[0], jax.tree.leaves(g_got)):
       err = float(jnp.max(jnp.abs(x - y))) / (float(jnp.max(jnp.abs(x))) + 1e-12)
       assert err < 1e-4, (jax.tree_util.keystr(path), err)
     jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), m_ref, m_got)
-  # not vacuous: the scanned layers' gradients are there, and the hoisted program differs
+  # not vacuous: the scanned layers' gradients are there (and, above, the hoisted program differs)
   assert float(jnp.max(jnp.abs(ref[0][0]["rssm"]["params"]["gru"]["gates"]["kernel"]))) > 1e-6
   assert float(jnp.max(jnp.abs(ref[1][0][0]["params"]["MLP_0"]["Dense_0"]["kernel"]))) > 1e-6

@@ -15,8 +15,8 @@ hoist=True)` computes it that way:
     gradient for them); every other leaf of `params` keeps JAX's usual gradient;
   * after the loop dW = X^T G and db = sum G, one GEMM and one reduction per Dense call site.
 
-The result and every gradient equal `jax.lax.scan`'s up to float summation order (tests/
-test_agents.py compares them on fresh random inputs). Used by `rssm.observe` and `rssm.imagine`
+The result and every gradient equal `jax.lax.scan`'s up to float summation order
+(tests/test_scan_grads.py and tests/test_agents.py compare them on fresh random inputs). Used by `rssm.observe` and `rssm.imagine`
 when `AgentConfig.hoist_scan_grads`; it pays where the update is launch-bound (one seed on a GPU).
 """
 
