@@ -134,6 +134,9 @@ def main(argv=None):
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
   outputs.check_new(p, args, args.out)
+  hoists = args.hoist.split(",")
+  if any(h not in ("0", "1") for h in hoists):
+    p.error(f"--hoist takes comma-separated 0 / 1, got {args.hoist!r}")
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)
@@ -153,7 +156,7 @@ def main(argv=None):
   flops = {}   # variant -> FLOPs per seed-update (the same for every conv form and dtype)
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
-                           args.dtypes.split(","), [bool(int(h)) for h in args.hoist.split(",")],
+                           args.dtypes.split(","), [h == "1" for h in hoists],
                            configs)
   for variant, impl, dtype, hoist, s in grid:
     r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl, hoist_scan_grads=hoist))
