@@ -1,4 +1,5 @@
 """Run-directory output: metrics.jsonl, TensorBoard, truncate, mp4, PNG grid, curves, tables, progress."""
+import gzip
 import io
 import json
 import os
@@ -69,6 +70,19 @@ def test_truncate_and_read_partial_or_corrupt(tmp_path):
         logs.read_metrics(str(path))
     with pytest.raises(FileNotFoundError):
         logs.read_metrics(str(tmp_path / "nowhere"))
+
+
+def test_read_gzipped_metrics_and_plot_them(tmp_path):
+    # docs/results keeps finished runs' metrics gzipped; they read and plot as the plain file does
+    plain = tmp_path / "metrics.jsonl"
+    with logs.RunLogger(str(tmp_path), tensorboard=False) as logger:
+        for seed in range(2):
+            for step in (1000, 2000):
+                logger.write({"seed": seed, "env_steps": step, "eval/return": step / 10 + seed})
+    packed = tmp_path / "run_metrics.jsonl.gz"
+    packed.write_bytes(gzip.compress(plain.read_bytes()))
+    assert logs.read_metrics(str(packed)) == logs.read_metrics(str(plain))
+    assert len(plots.load_records(str(packed))) == 4
 
 
 def read_video(path) -> list:
