@@ -3,7 +3,7 @@
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
-# collected at once per iteration) with
+# collected at once per iteration; 9 = 6's first step + 8, shortened) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -132,6 +132,15 @@ case "${1:-1}" in
   # against the default's 189 (5 seeds, thirtieth session), so the schedule is not ruled out.
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
+    --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
+  ;;
+9)
+  # 6's first step and 8 in one call, for a session with ~15 min of device time left: the hoisted
+  # scan gradients off and on (predictions in 6), then 8 with one timed repeat (prediction in 8)
+  timeout 230 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
+    --unroll 15 --hoist 0,1 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_hoist.json"
+  timeout 330 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
+    --distractor natural --repeats 1 --set envs_per_seed=16 --set updates_per_iter=1600 \
     --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
   ;;
 esac
