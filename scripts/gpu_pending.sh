@@ -136,10 +136,15 @@ case "${1:-1}" in
   ;;
 9)
   # 6's first step and 8 in one call, for a session with ~15 min of device time left: the hoisted
-  # scan gradients off and on (predictions in 6), then 8 with one timed repeat (prediction in 8)
-  timeout 230 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
+  # scan gradients off and on (predictions in 6), then 8 with one timed repeat (prediction in 8);
+  # first the dense layers' GEMMs alone at widths 256 / 300 / 320 (the trace ran them on Ampere
+  # cuBLAS kernels at ~90 TFLOP/s). Prediction: in bf16 the paper's 300 gets <= 75% of 320's
+  # TFLOP/s on >= 2 of the 3 GEMMs; if so, zero-padded hidden units (the same network exactly:
+  # ELU(0) = 0 and their gradients stay 0) are the next candidate.
+  timeout 40 python3 scripts/bench_matmul.py --out "$OUT/matmul.json"
+  timeout 220 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
     --unroll 15 --hoist 0,1 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_hoist.json"
-  timeout 330 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
+  timeout 300 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 1 --set envs_per_seed=16 --set updates_per_iter=1600 \
     --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
   ;;
