@@ -123,6 +123,8 @@ def main(argv=None):
   p.add_argument("--unroll", type=int, default=1, help="AgentConfig.scan_unroll")
   p.add_argument("--hoist", default="0", help="comma-separated AgentConfig.hoist_scan_grads values "
                  "(0/1): the scans' Dense weight gradients per step (0) or after the loop (1)")
+  p.add_argument("--align", default="0", help="comma-separated AgentConfig.dense_align values: "
+                 "the MLPs at widths rounded up to a multiple of it (0: the paper's widths as they are)")
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
@@ -137,6 +139,12 @@ def main(argv=None):
   hoists = args.hoist.split(",")
   if any(h not in ("0", "1") for h in hoists):
     p.error(f"--hoist takes comma-separated 0 / 1, got {args.hoist!r}")
+  try:
+    aligns = [int(a) for a in args.align.split(",")]
+  except ValueError:
+    aligns = [-1]
+  if any(a < 0 for a in aligns):
+    p.error(f"--align takes comma-separated integers >= 0, got {args.align!r}")
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)
@@ -156,11 +164,12 @@ def main(argv=None):
   flops = {}   # variant -> FLOPs per seed-update (the same for every conv form and dtype)
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
-                           args.dtypes.split(","), [h == "1" for h in hoists],
+                           args.dtypes.split(","), [h == "1" for h in hoists], aligns,
                            configs)
-  for variant, impl, dtype, hoist, s in grid:
-    r = bench_one(variant, dtype, s, args, dict(overrides, conv_impl=impl, hoist_scan_grads=hoist))
-    r["hoist_scan_grads"] = hoist
+  for variant, impl, dtype, hoist, align, s in grid:
+    r = bench_one(variant, dtype, s, args,
+                  dict(overrides, conv_impl=impl, hoist_scan_grads=hoist, dense_align=align))
+    r["hoist_scan_grads"], r["dense_align"] = hoist, align
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
     r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
@@ -170,7 +179,8 @@ def main(argv=None):
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    label = variant[:16] + ":" + impl[:12] + (":h" if hoist else "")   # :h = hoist_scan_grads
+    # :h = hoist_scan_grads, :aN = dense_align N
+    label = variant[:16] + ":" + impl[:12] + (":h" if hoist else "") + (f":a{align}" if align else "")
     print(f"{label:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
           f"{r['tflops_per_s']:8.2f}", flush=True)

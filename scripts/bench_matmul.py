@@ -7,7 +7,7 @@ named `cutlass_80_tensorop_bf16_s16816gemm_*` (Ampere kernels, not Hopper's wgmm
 (forward x @ w, the input gradient g @ w.T, the weight gradient x.T @ g), M = 8 seeds x 15
 imagined steps x 2,500 starts by default, and prints TFLOP/s per GEMM.
 
-  python scripts/bench_matmul.py --widths 256,300,320 --dtypes bfloat16,float32 --out mm.json
+  python scripts/bench_matmul.py --widths 256,300,304,320 --dtypes bfloat16,float32 --out mm.json
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def time_call(fn, args, iters):
 
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-  p.add_argument("--widths", default="256,300,320")
+  p.add_argument("--widths", default="256,300,304,320")
   p.add_argument("--rows", type=int, default=8 * 15 * 2500)
   p.add_argument("--dtypes", default="bfloat16,float32")
   p.add_argument("--iters", type=int, default=20)

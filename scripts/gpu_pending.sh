@@ -3,7 +3,8 @@
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
-# collected at once per iteration; 9 = 6's first step + 8, shortened) with
+# collected at once per iteration; 9 = 6's first step + 8, shortened; 10 = the
+# padded MLP widths, dense_align) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -147,5 +148,19 @@ case "${1:-1}" in
   timeout 300 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 1 --set envs_per_seed=16 --set updates_per_iter=1600 \
     --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
+  ;;
+10)
+  # After 9 (thirty-seventh session, H200): the hoisted scan gradients took one seed's bf16 update
+  # from 11.42 to 10.20 ms (87.6 -> 98.0 updates/s); the 8-seed hoisted row was cut. bf16 GEMMs
+  # of width 300 ran at ~120 TFLOP/s against 486 at 320 (x @ w, M = 300,000): rows of 300 bf16
+  # are not 16-byte aligned. AgentConfig.dense_align pads the MLPs' widths (the same network).
+  # Predictions (either card): width 304 within 15% of 320's TFLOP/s (alignment, not tiles);
+  # dense_align=64 + hoist: one seed 5-15% faster than hoist alone, 8 seeds 15-30% faster; hoist
+  # at 8 seeds within +-3% of plain.
+  timeout 40 python3 scripts/bench_matmul.py --dtypes bfloat16 --out "$OUT/matmul.json"
+  timeout 250 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
+    --unroll 15 --hoist 1 --align 0,64 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_h1_align.json"
+  timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
+    --no-single --unroll 15 --hoist 0 --align 0,64 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_h0_align.json"
   ;;
 esac

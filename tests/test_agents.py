@@ -226,6 +226,39 @@ def test_bfloat16_compute_matches_float32():
     assert abs(float(m16[k]) - float(m32[k])) <= tol, (k, float(m32[k]), float(m16[k]))
 
 
+def test_padded_mlps_equal_the_unpadded_ones():
+  """dense_align's fast path (networks.PaddedDense) against plain nn.Dense on fresh random inputs:
+  the same param tree from one key, the same outputs and gradients (params and input) to float
+  summation order, under vmap over 3 seeds' params, in f32 and bf16; agents.make wires it to
+  every MLP (the actor and the Gaussian heads build theirs from the same MLP)."""
+  from mjx_infopower.agents import networks   # pylint: disable=g-import-not-at-top
+  x = jax.random.normal(jax.random.PRNGKey(3), (5, 7, 23))   # odd widths: 23 -> 30 -> 5
+  keys = jax.random.split(jax.random.PRNGKey(4), 3)
+  for dtype, tol in ((jnp.float32, 1e-5), (jnp.bfloat16, 2e-2)):
+    plain, padded = (networks.MLP(5, units=30, layers=3, dtype=dtype, align=a) for a in (0, 16))
+
+    def run(params, x, module):
+      loss = lambda p, x: jnp.sum(jnp.sin(module.apply(p, x)))
+      return (jax.vmap(module.apply, (0, None))(params, x),
+              jax.vmap(jax.grad(loss, argnums=(0, 1)), (0, None))(params, x))
+
+    params = jax.jit(jax.vmap(lambda k: plain.init(k, x)))(keys)
+    params_padded = jax.jit(jax.vmap(lambda k: padded.init(k, x)))(keys)
+    assert jax.tree.structure(params) == jax.tree.structure(params_padded)
+    for a, b in zip(jax.tree.leaves(params_padded), jax.tree.leaves(params)):
+      np.testing.assert_array_equal(a, b)
+    got = fast_jit(functools.partial(run, module=padded))(params, x)
+    want = fast_jit(functools.partial(run, module=plain))(params, x)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+      assert g.shape == w.shape and g.dtype == w.dtype
+      assert float(jnp.max(jnp.abs(g - w))) <= tol * (float(jnp.max(jnp.abs(w))) + 1e-6), (g.shape, dtype)
+  nets = world_model.build(agents.VARIANTS["infopower-nwj"].replace(dense_align=64, **agents.DEBUG_OVERRIDES),
+                           OBS, A)
+  assert all(m.align == 64 for m in (nets.reward, nets.inverse, nets.actor, nets.value))
+  with pytest.raises(ValueError, match="dense_align must be >= 0"):
+    agents.AgentConfig(dense_align=-1)
+
+
 def test_bad_inputs_raise_clear_errors():
   agent, _, _ = compiled()
   ts = agent.init(jax.random.PRNGKey(0))

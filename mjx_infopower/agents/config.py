@@ -151,6 +151,12 @@ class AgentConfig:
                                   # the backward loop, not one per step (agents/scan_grads.py;
                                   # speed only: fewer kernels per step, same values to float
                                   # summation order)
+  dense_align: int = 0            # > 1: the MLPs (heads, actor, value) compute at widths rounded
+                                  # up to a multiple of this (zero-padded: the same parameters
+                                  # and values, to float summation order; networks.PaddedDense).
+                                  # Speed only: bf16 rows of 300 are not 16-byte aligned and ran
+                                  # ~4x slower per FLOP than 320 on an H200 (bench_matmul.py).
+                                  # Its Dense layers are then not hoisted by hoist_scan_grads
   conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
                                   # (resolve_conv_impl: on a GPU the encoder's seedloop and the
                                   # decoder's patches, patches elsewhere) |
@@ -202,6 +208,8 @@ class AgentConfig:
                  "scan_unroll"):
       if getattr(self, name) < 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+    if self.dense_align < 0:
+      raise ValueError(f"dense_align must be >= 0 (0 = off), got {self.dense_align}")
     if not self.encoder_channels:
       raise ValueError("encoder_channels must name at least one conv layer")
     if not 0.0 <= self.lambda_ <= 1.0 or not 0.0 < self.discount <= 1.0:

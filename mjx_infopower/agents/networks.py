@@ -37,19 +37,62 @@ def encoder_output_size(image_hw: Sequence[int], channels: Sequence[int], kernel
   return h * w * channels[-1]
 
 
-class MLP(nn.Module):
-  """`layers` dense layers of `units` with ELU, then a linear output of `out` features (f32)."""
-  out: int
-  units: int = 300
-  layers: int = 3
+def round_up(n: int, align: int) -> int:
+  """n rounded up to a multiple of `align` (n itself for align <= 1)."""
+  return n if align <= 1 else -(-n // align) * align
+
+
+class PaddedDense(nn.Module):
+  """nn.Dense's parameters (same names, shapes and init), computed at padded widths.
+
+  Takes x [..., in_p] whose columns past `in_features` are zero and returns [..., out_p], out_p =
+  round_up(features, align), whose extra columns are exactly zero: the kernel and bias are padded
+  with zeros for the matmul only. So a stack of these computes the unpadded network exactly (the
+  padded products add zeros; ELU(0) = 0) while the GEMMs run at widths the GPU's tensor-core
+  kernels take (bf16 rows of 300 are not 16-byte aligned: see scripts/bench_matmul.py). The
+  gradients reach only the logical parameters (a pad's transpose is a slice).
+  """
+  features: int
+  in_features: int
+  align: int
   dtype: Dtype = jnp.float32
 
   @nn.compact
   def __call__(self, x):
+    kernel = self.param("kernel", nn.initializers.lecun_normal(), (self.in_features, self.features),
+                        jnp.float32)
+    bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+    out_p = round_up(self.features, self.align)
+    kernel = jnp.pad(kernel, ((0, x.shape[-1] - self.in_features), (0, out_p - self.features)))
+    bias = jnp.pad(bias, (0, out_p - self.features))
+    return x.astype(self.dtype) @ kernel.astype(self.dtype) + bias.astype(self.dtype)
+
+
+class MLP(nn.Module):
+  """`layers` dense layers of `units` with ELU, then a linear output of `out` features (f32).
+
+  `align` > 1 computes every layer at widths rounded up to a multiple of it (PaddedDense): the
+  same parameters and outputs, to float summation order; speed only (AgentConfig.dense_align).
+  """
+  out: int
+  units: int = 300
+  layers: int = 3
+  dtype: Dtype = jnp.float32
+  align: int = 0
+
+  @nn.compact
+  def __call__(self, x):
     x = x.astype(self.dtype)
-    for _ in range(self.layers):
-      x = nn.elu(nn.Dense(self.units, dtype=self.dtype)(x))
-    return nn.Dense(self.out, dtype=self.dtype)(x).astype(jnp.float32)
+    if self.align <= 1:
+      for _ in range(self.layers):
+        x = nn.elu(nn.Dense(self.units, dtype=self.dtype)(x))
+      return nn.Dense(self.out, dtype=self.dtype)(x).astype(jnp.float32)
+    widths = [x.shape[-1]] + [self.units] * self.layers + [self.out]
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, round_up(widths[0], self.align) - widths[0])])
+    for i in range(self.layers + 1):   # named as nn.Dense auto-names them: one param tree
+      x = PaddedDense(widths[i + 1], widths[i], self.align, self.dtype, name=f"Dense_{i}")(x)
+      x = nn.elu(x) if i < self.layers else x
+    return x[..., :self.out].astype(jnp.float32)
 
 
 class Encoder(nn.Module):
@@ -162,14 +205,15 @@ class GaussianHead(nn.Module):
   tanh_mean: bool = False
   fixed_std: float = 0.0
   dtype: Dtype = jnp.float32
+  align: int = 0
 
   @nn.compact
   def __call__(self, x):
     if self.fixed_std > 0:
-      mean = MLP(self.size, self.units, self.layers, self.dtype)(x)
+      mean = MLP(self.size, self.units, self.layers, self.dtype, self.align)(x)
       std = jnp.full(mean.shape, self.fixed_std, mean.dtype)
     else:
-      out = MLP(2 * self.size, self.units, self.layers, self.dtype)(x)
+      out = MLP(2 * self.size, self.units, self.layers, self.dtype, self.align)(x)
       mean, std = jnp.split(out, 2, axis=-1)
       std = nn.softplus(std) + self.min_std
     mean = jnp.tanh(mean) if self.tanh_mean else mean
@@ -188,10 +232,11 @@ class Actor(nn.Module):
   min_std: float = 1e-4
   mean_scale: float = 5.0
   dtype: Dtype = jnp.float32
+  align: int = 0
 
   @nn.compact
   def __call__(self, feat):
-    out = MLP(2 * self.action_size, self.units, self.layers, self.dtype)(feat)
+    out = MLP(2 * self.action_size, self.units, self.layers, self.dtype, self.align)(feat)
     mean, std = jnp.split(out, 2, axis=-1)
     raw_init = jnp.log(jnp.expm1(self.init_std))
     mean = self.mean_scale * jnp.tanh(mean / self.mean_scale)

@@ -54,7 +54,7 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
     raise ValueError(f"action_size must be >= 1, got {action_size}")
   networks.encoder_output_size(obs_shape[:2], cfg.encoder_channels, cfg.encoder_kernel)
   dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
-  mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt)
+  mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt, align=cfg.dense_align)
   return Nets(
       encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt,
                                conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl)),
