@@ -141,9 +141,9 @@ def main(argv=None):
     p.error(f"--hoist takes comma-separated 0 / 1, got {args.hoist!r}")
   try:
     aligns = [int(a) for a in args.align.split(",")]
+    if any(a < 0 for a in aligns):
+      raise ValueError
   except ValueError:
-    aligns = [-1]
-  if any(a < 0 for a in aligns):
     p.error(f"--align takes comma-separated integers >= 0, got {args.align!r}")
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}

@@ -3,8 +3,8 @@
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
-# collected at once per iteration; 9 = 6's first step + 8, shortened; 10 = the
-# padded MLP widths, dense_align) with
+# collected at once per iteration; 10 = the padded MLP widths, dense_align, and the
+# 8-seed hoisted scan gradients) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -95,16 +95,12 @@ case "${1:-1}" in
   # held) counted ~5,600 kernels per update, 3,343 of them in `observe`'s scan (~1.9 us each) and
   # 1,395 in `imagine`'s; at one seed the work shrinks 8x and the count stays, so the launches
   # should dominate.
-  # First AgentConfig.hoist_scan_grads (new, off by default: the scans' Dense weight gradients as
-  # one GEMM after the backward loop, ~8-12 fewer kernels per observe step by the HLO), off and
-  # on, at one seed and at 8 with the fastest settings. Prediction (H100): one seed 5-12% faster
-  # with it (11.95 ms -> 10.5-11.4), 8 seeds within +-3% (work-bound there).
-  # Then the one-seed update timed with XLA's defaults (command buffers on) and traced with them
+  # (AgentConfig.hoist_scan_grads, off and on, was this part's first step until the
+  # thirty-seventh session measured it at one seed: +11.9%, H200; its 8-seed row is in 10.)
+  # The one-seed update timed with XLA's defaults (command buffers on) and traced with them
   # off so each kernel keeps its scope (that inflates launch-bound parts). Prediction: bf16
   # unroll 1 with defaults 15-17 ms (the thirtieth session's 62.1 updates/s); traced, observe +
   # imagine >= 50% of the busy time and >= 4,500 of the kernels.
-  timeout 240 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
-    --unroll 15 --hoist 0,1 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_hoist.json"
   timeout 120 python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update \
     --conv-impl seedloop --out "$OUT/prof_s1_bf16.json"
   XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 180 \
@@ -135,22 +131,8 @@ case "${1:-1}" in
     --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
     --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
   ;;
-9)
-  # 6's first step and 8 in one call, for a session with ~15 min of device time left: the hoisted
-  # scan gradients off and on (predictions in 6), then 8 with one timed repeat (prediction in 8);
-  # first the dense layers' GEMMs alone at widths 256 / 300 / 320 (the trace ran them on Ampere
-  # cuBLAS kernels at ~90 TFLOP/s). Prediction: in bf16 the paper's 300 gets <= 75% of 320's
-  # TFLOP/s on >= 2 of the 3 GEMMs; if so, zero-padded hidden units (the same network exactly:
-  # ELU(0) = 0 and their gradients stay 0) are the next candidate.
-  timeout 40 python3 scripts/bench_matmul.py --out "$OUT/matmul.json"
-  timeout 220 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
-    --unroll 15 --hoist 0,1 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_hoist.json"
-  timeout 300 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
-    --distractor natural --repeats 1 --set envs_per_seed=16 --set updates_per_iter=1600 \
-    --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
-  ;;
 10)
-  # After 9 (thirty-seventh session, H200): the hoisted scan gradients took one seed's bf16 update
+  # After the thirty-seventh session's call (H200): the hoisted scan gradients took one seed's bf16 update
   # from 11.42 to 10.20 ms (87.6 -> 98.0 updates/s); the 8-seed hoisted row was cut. bf16 GEMMs
   # of width 300 ran at ~120 TFLOP/s against 486 at 320 (x @ w, M = 300,000): rows of 300 bf16
   # are not 16-byte aligned. AgentConfig.dense_align pads the MLPs' widths (the same network).

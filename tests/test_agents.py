@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mjx_infopower import agents
-from mjx_infopower.agents import rssm, world_model
+from mjx_infopower.agents import behavior, networks, rssm, world_model
 from tests import script_module
 
 OBS, A, B, T = (16, 16, 3), 2, 4, 8
@@ -231,7 +231,6 @@ def test_padded_mlps_equal_the_unpadded_ones():
   the same param tree from one key, the same outputs and gradients (params and input) to float
   summation order, under vmap over 3 seeds' params, in f32 and bf16; agents.make wires it to
   every MLP (the actor and the Gaussian heads build theirs from the same MLP)."""
-  from mjx_infopower.agents import networks   # pylint: disable=g-import-not-at-top
   x = jax.random.normal(jax.random.PRNGKey(3), (5, 7, 23))   # odd widths: 23 -> 30 -> 5
   keys = jax.random.split(jax.random.PRNGKey(4), 3)
   for dtype, tol in ((jnp.float32, 1e-5), (jnp.bfloat16, 2e-2)):
@@ -316,7 +315,7 @@ def test_inverse_head_fixed_unit_std_and_learned_std():
   """Default inverse model: unit std, mean only (A outputs), so log q(a | z', z) <= -A/2 log(2 pi)
   per step whatever the inputs; inverse_std=0 learns the std (2A outputs), floored at
   inverse_min_std."""
-  from mjx_infopower.agents import empowerment, networks
+  from mjx_infopower.agents import empowerment
   x = jax.random.normal(jax.random.PRNGKey(0), (64, 10))
   action = jax.random.uniform(jax.random.PRNGKey(1), (64, A), minval=-1, maxval=1)
   fixed = networks.GaussianHead(A, units=8, layers=1, tanh_mean=True, fixed_std=1.0)
@@ -354,7 +353,6 @@ def test_model_gradient_ignores_the_actor_and_policy_bonus_forms():
   g1, g2 = jax.jit(grad)(ts.params["actor"]), jax.jit(grad)(other_actor)
   jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7), g1, g2)
 
-  from mjx_infopower.agents import behavior
   start = rssm.zero_state(agent.config.deter, agent.config.stoch, (6,))
   start = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.PRNGKey(4), x.shape), start)
   mets = {}
@@ -375,7 +373,7 @@ def test_empowerment_center_shifts_the_bonus_by_a_constant_and_keeps_the_actor_g
   hand: A = 6 unit-std dimensions give -6 * 0.5 * log(2 pi) = -5.5136, log q at a perfect
   prediction. A constant added to every imagined reward adds a constant to the lambda-returns,
   so the actor's gradient is unchanged while the value net's targets (and gradient) move."""
-  from mjx_infopower.agents import behavior, dists, empowerment
+  from mjx_infopower.agents import dists, empowerment
   np.testing.assert_allclose(empowerment.log_normalizer(6, 1.0), -5.513631, rtol=1e-6)
   mean = jax.random.normal(jax.random.PRNGKey(1), (3, A))
   np.testing.assert_allclose(dists.gaussian_log_prob(mean, mean, jnp.full_like(mean, 0.5)),
@@ -480,13 +478,11 @@ def test_probe_open_loop_one_step_is_the_prior_of_the_next_step():
     assert rows[a - 2] and not rows[:a - 2].any(), (a, rows)
 
 
-
 def test_hoisted_scan_grads_equal_the_per_step_ones():
   """hoist_scan_grads (agents/scan_grads.py) takes the scanned Dense layers' weight gradients as
   one GEMM over the stacked steps: the world model's gradient (through `observe`) and the
   actor's and value net's (through `imagine`) must equal the plain scans' on fresh random inputs
   to float summation order, and the losses exactly (bf16 and vmap: tests/test_scan_grads.py)."""
-  from mjx_infopower.agents import behavior
   plain = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
   hoisted = agents.make("infopower-nwj", OBS, A, hoist_scan_grads=True, **agents.DEBUG_OVERRIDES)
   ts = plain.init(jax.random.PRNGKey(11))
