@@ -83,6 +83,12 @@ def test_read_gzipped_metrics_and_plot_them(tmp_path):
     packed.write_bytes(gzip.compress(plain.read_bytes()))
     assert logs.read_metrics(str(packed)) == logs.read_metrics(str(plain))
     assert len(plots.load_records(str(packed))) == 4
+    packed.write_bytes(packed.read_bytes()[:-12])   # cut short: the error names the file
+    with pytest.raises(ValueError, match=r"run_metrics.jsonl.gz: not a complete gzip file"):
+        logs.read_metrics(str(packed))
+    packed.write_bytes(b'{"env_steps": 1}\n')       # not gzip at all
+    with pytest.raises(ValueError, match=r"run_metrics.jsonl.gz: not a complete gzip file"):
+        logs.read_metrics(str(packed))
 
 
 def read_video(path) -> list:

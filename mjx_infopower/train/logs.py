@@ -144,9 +144,15 @@ def read_metrics(path: str) -> list[dict]:
     path = _metrics_path(path)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no metrics file at {path}")
-    opener = gzip.open if path.endswith(".gz") else open
-    with opener(path, "rt", encoding="utf-8") as f:
-        lines = f.read().split("\n")
+    if path.endswith(".gz"):
+        try:
+            with gzip.open(path, "rt", encoding="utf-8") as f:
+                lines = f.read().split("\n")
+        except (gzip.BadGzipFile, EOFError) as e:
+            raise ValueError(f"{path}: not a complete gzip file ({e})") from None
+    else:
+        with open(path, encoding="utf-8") as f:
+            lines = f.read().split("\n")
     records = []
     for i, line in enumerate(lines):
         if not line.strip():
