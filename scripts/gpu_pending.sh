@@ -135,7 +135,8 @@ case "${1:-1}" in
   # After the thirty-seventh session's call (H200): the hoisted scan gradients took one seed's bf16 update
   # from 11.42 to 10.20 ms (87.6 -> 98.0 updates/s); the 8-seed hoisted row was cut. bf16 GEMMs
   # of width 300 ran at ~120 TFLOP/s against 486 at 320 (x @ w, M = 300,000): rows of 300 bf16
-  # are not 16-byte aligned. AgentConfig.dense_align pads the MLPs' widths (the same network).
+  # are not 16-byte aligned. AgentConfig.dense_align pads the MLPs' widths (the same network;
+  # since the thirty-eighth session scan_grads hoists the actor's padded layers in `imagine` too).
   # Predictions (either card): width 304 within 15% of 320's TFLOP/s (alignment, not tiles);
   # dense_align=64 + hoist: one seed 5-15% faster than hoist alone, 8 seeds 15-30% faster; hoist
   # at 8 seeds within +-3% of plain.

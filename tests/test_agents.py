@@ -482,9 +482,12 @@ def test_hoisted_scan_grads_equal_the_per_step_ones():
   """hoist_scan_grads (agents/scan_grads.py) takes the scanned Dense layers' weight gradients as
   one GEMM over the stacked steps: the world model's gradient (through `observe`) and the
   actor's and value net's (through `imagine`) must equal the plain scans' on fresh random inputs
-  to float summation order, and the losses exactly (bf16 and vmap: tests/test_scan_grads.py)."""
+  to float summation order, and the losses exactly (bf16 and vmap: tests/test_scan_grads.py).
+  The hoisted agent also pads its MLPs (dense_align; the actor's PaddedDense layers hoisted inside
+  `imagine`), as the two fast paths run together on a GPU."""
   plain = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
-  hoisted = agents.make("infopower-nwj", OBS, A, hoist_scan_grads=True, **agents.DEBUG_OVERRIDES)
+  hoisted = agents.make("infopower-nwj", OBS, A, hoist_scan_grads=True, dense_align=16,
+                        **agents.DEBUG_OVERRIDES)
   ts = plain.init(jax.random.PRNGKey(11))
   batch = make_batch(seed=12)
   start = rssm.zero_state(plain.config.deter, plain.config.stoch, (6,))

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_infopower.agents import scan_grads
+from mjx_infopower.agents import networks, scan_grads
 
 B, T = 5, 7
 
@@ -80,6 +80,33 @@ def test_scan_grads_equal_lax_scan():
   _assert_close(vgrad(seeds, h0, xs, False), vgrad(seeds, h0, xs, True), 1e-5)
   # the backward scan holds fewer matmuls: the per-step dW GEMMs of the four call sites are gone
   # from it (they run once, after it)
+  count = lambda hoist: _dots_in_scans(jax.make_jaxpr(
+      lambda p: jax.grad(loss)(p, h0, xs, hoist))(params).jaxpr)
+  assert count(True) < count(False), (count(True), count(False))
+
+
+class PaddedCell(nn.Module):
+  """Only networks.PaddedDense layers (an MLP computed at widths padded to 16, as
+  AgentConfig.dense_align runs the actor inside `imagine`)."""
+  dtype: object = jnp.float32
+
+  @nn.compact
+  def __call__(self, h, x):
+    mlp = networks.MLP(6, units=10, layers=2, dtype=self.dtype, align=16)
+    out = mlp(jnp.concatenate([h, x], -1))
+    return jnp.tanh(out) + 0.5 * h
+
+
+def test_scan_grads_hoist_padded_dense_layers():
+  """A PaddedDense's gradient is taken after the loop too (its X^T G at the padded widths, sliced
+  to the logical kernel), equal to lax.scan's; and its per-step dW GEMMs leave the backward scan."""
+  cell = PaddedCell()
+  params = cell.init(jax.random.key(0), jnp.zeros((B, 6)), jnp.zeros((B, 3)))
+  params = jax.tree.map(lambda p: p + 0.1 * jax.random.normal(jax.random.key(9), p.shape), params)
+  _, _, xs, first, h0 = _inputs(jnp.float32)
+  loss = _loss(cell, first)
+  grad = jax.jit(jax.grad(loss, argnums=(0, 1, 2)), static_argnums=3)
+  _assert_close(grad(params, h0, xs, False), grad(params, h0, xs, True), 1e-5)
   count = lambda hoist: _dots_in_scans(jax.make_jaxpr(
       lambda p: jax.grad(loss)(p, h0, xs, hoist))(params).jaxpr)
   assert count(True) < count(False), (count(True), count(False))

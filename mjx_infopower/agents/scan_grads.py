@@ -16,8 +16,9 @@ hoist=True)` computes it that way:
   * after the loop dW = X^T G and db = sum G, one GEMM and one reduction per Dense call site.
 
 The result and every gradient equal `jax.lax.scan`'s up to float summation order
-(tests/test_scan_grads.py and tests/test_agents.py compare them on fresh random inputs). Used by `rssm.observe` and `rssm.imagine`
-when `AgentConfig.hoist_scan_grads`; it pays where the update is launch-bound (one seed on a GPU).
+(tests/test_scan_grads.py and tests/test_agents.py compare them on fresh random inputs). Used by
+`rssm.observe` and `rssm.imagine` when `AgentConfig.hoist_scan_grads`; it pays where the update is
+launch-bound (one seed on a GPU). networks.PaddedDense (AgentConfig.dense_align) counts as a Dense.
 """
 
 from __future__ import annotations
@@ -29,25 +30,31 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mjx_infopower.agents import networks
+
 
 def _dense_interceptor(params, on_dense):
   """An intercept_methods hook calling on_dense(key, kernel_index, bias_index, x, y) -> y' for each
-  nn.Dense call whose kernel is a leaf of `params` (found by identity: flax hands a module the
-  very arrays of the variables passed to `apply`); key = (kernel_index, call number this step)."""
+  nn.Dense or networks.PaddedDense call whose kernel is a leaf of `params` (found by identity:
+  flax hands a module the very arrays of the variables passed to `apply`); key = (kernel_index,
+  call number this step). A PaddedDense's x and y are its padded widths: its X^T G is sliced to
+  the kernel's shape after the loop (the pad's columns carry no gradient)."""
   index = {id(leaf): i for i, leaf in enumerate(jax.tree.leaves(params))}
   calls = collections.Counter()
 
   def hook(next_fun, args, kwargs, context):
     mod = context.module
-    if not (isinstance(mod, nn.Dense) and context.method_name == "__call__"):
+    dense = isinstance(mod, (nn.Dense, networks.PaddedDense))
+    if not (dense and context.method_name == "__call__"):
       return next_fun(*args, **kwargs)
     variables = mod.variables.get("params", {})
     k = index.get(id(variables.get("kernel")))
     if k is None:   # a Dense whose params are not `params`' leaves: left as it is
       return next_fun(*args, **kwargs)
-    if len(args) != 1 or kwargs or mod.dot_general is not None or mod.dot_general_cls is not None:
+    if len(args) != 1 or kwargs or getattr(mod, "dot_general", None) is not None or getattr(
+        mod, "dot_general_cls", None) is not None:
       raise ValueError(f"scan_grads: Dense {mod.name!r} called in an unsupported form")
-    b = index[id(variables["bias"])] if mod.use_bias else None
+    b = index[id(variables["bias"])] if "bias" in variables else None
     key = (k, calls[k])
     calls[k] += 1
     kernel = variables["kernel"]
@@ -68,6 +75,7 @@ def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
     return jax.lax.scan(lambda c, x: step(params, c, x), carry, xs, unroll=unroll)
   leaves, treedef = jax.tree.flatten(params)
   dtypes = [jnp.result_type(leaf) for leaf in leaves]
+  shapes = [jnp.shape(leaf) for leaf in leaves]
   length = jax.tree.leaves(xs)[0].shape[0]
 
   # Each Dense call site of one step: its output's shape and dtype and its kernel / bias leaves.
@@ -139,9 +147,10 @@ def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
       x2 = x.reshape(-1, x.shape[-1])
       g2 = gy.reshape(-1, gy.shape[-1])
       dw = jnp.dot(x2.T, g2.astype(x2.dtype), preferred_element_type=jnp.float32)
+      dw = dw[:shapes[k][0], :shapes[k][1]]                # a PaddedDense's logical block
       grads[k] = dw if grads[k] is None else grads[k] + dw
       if b is not None:
-        db = jnp.sum(g2.astype(jnp.float32), 0)
+        db = jnp.sum(g2.astype(jnp.float32), 0)[:shapes[b][0]]
         grads[b] = db if grads[b] is None else grads[b] + db
     return [g_.astype(dt) for g_, dt in zip(grads, dtypes)], d_carry, d_xs   # every leaf has one
 
