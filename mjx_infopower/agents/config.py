@@ -156,7 +156,7 @@ class AgentConfig:
                                   # and values, to float summation order; networks.PaddedDense).
                                   # Speed only: bf16 rows of 300 are not 16-byte aligned and ran
                                   # ~4x slower per FLOP than 320 on an H200 (bench_matmul.py).
-                                  # Its Dense layers are then not hoisted by hoist_scan_grads
+                                  # hoist_scan_grads hoists these padded layers too
   conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
                                   # (resolve_conv_impl: on a GPU the encoder's seedloop and the
                                   # decoder's patches, patches elsewhere) |
