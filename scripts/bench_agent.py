@@ -125,6 +125,8 @@ def main(argv=None):
                  "(0/1): the scans' Dense weight gradients per step (0) or after the loop (1)")
   p.add_argument("--align", default="0", help="comma-separated AgentConfig.dense_align values: "
                  "the MLPs at widths rounded up to a multiple of it (0: the paper's widths as they are)")
+  p.add_argument("--conv-in-align", default="0", help="comma-separated AgentConfig.conv_in_align "
+                 "values: the seedloop encoder's input channels padded to a multiple of it (0: off)")
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
@@ -139,12 +141,16 @@ def main(argv=None):
   hoists = args.hoist.split(",")
   if any(h not in ("0", "1") for h in hoists):
     p.error(f"--hoist takes comma-separated 0 / 1, got {args.hoist!r}")
-  try:
-    aligns = [int(a) for a in args.align.split(",")]
-    if any(a < 0 for a in aligns):
-      raise ValueError
-  except ValueError:
-    p.error(f"--align takes comma-separated integers >= 0, got {args.align!r}")
+  def non_negative_ints(flag, text):
+    try:
+      values = [int(a) for a in text.split(",")]
+      if any(a < 0 for a in values):
+        raise ValueError
+    except ValueError:
+      p.error(f"{flag} takes comma-separated integers >= 0, got {text!r}")
+    return values
+  aligns = non_negative_ints("--align", args.align)
+  conv_aligns = non_negative_ints("--conv-in-align", args.conv_in_align)
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)
@@ -165,11 +171,12 @@ def main(argv=None):
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
                            args.dtypes.split(","), [h == "1" for h in hoists], aligns,
-                           configs)
-  for variant, impl, dtype, hoist, align, s in grid:
+                           conv_aligns, configs)
+  for variant, impl, dtype, hoist, align, calign, s in grid:
     r = bench_one(variant, dtype, s, args,
-                  dict(overrides, conv_impl=impl, hoist_scan_grads=hoist, dense_align=align))
-    r["hoist_scan_grads"], r["dense_align"] = hoist, align
+                  dict(overrides, conv_impl=impl, hoist_scan_grads=hoist, dense_align=align,
+                       conv_in_align=calign))
+    r["hoist_scan_grads"], r["dense_align"], r["conv_in_align"] = hoist, align, calign
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
     r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
@@ -179,8 +186,9 @@ def main(argv=None):
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    # :h = hoist_scan_grads, :aN = dense_align N
-    label = variant[:16] + ":" + impl[:12] + (":h" if hoist else "") + (f":a{align}" if align else "")
+    # :h = hoist_scan_grads, :aN = dense_align N, :cN = conv_in_align N
+    label = (variant[:16] + ":" + impl[:12] + (":h" if hoist else "") + (f":a{align}" if align else "")
+             + (f":c{calign}" if calign else ""))
     print(f"{label:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
           f"{r['tflops_per_s']:8.2f}", flush=True)

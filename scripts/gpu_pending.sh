@@ -3,8 +3,8 @@
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
-# collected at once per iteration; 10 = the padded MLP widths, dense_align, and the
-# 8-seed hoisted scan gradients) with
+# collected at once per iteration; 10 = the padded MLP widths, dense_align, the padded first
+# conv, conv_in_align, and the 8-seed hoisted scan gradients) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -137,13 +137,16 @@ case "${1:-1}" in
   # of width 300 ran at ~120 TFLOP/s against 486 at 320 (x @ w, M = 300,000): rows of 300 bf16
   # are not 16-byte aligned. AgentConfig.dense_align pads the MLPs' widths (the same network;
   # since the thirty-eighth session scan_grads hoists the actor's padded layers in `imagine` too).
-  # Predictions (either card): width 304 within 15% of 320's TFLOP/s (alignment, not tiles);
-  # dense_align=64 + hoist: one seed 5-15% faster than hoist alone, 8 seeds 15-30% faster; hoist
-  # at 8 seeds within +-3% of plain.
+  # AgentConfig.conv_in_align pads the encoder's first conv's 3 input channels to 8: the 8-seed
+  # trace (H100, thirty-sixth session) ran that conv's forward with cuDNN's generic engine,
+  # 0.48 ms a seed (~15 TFLOP/s).
+  # Predictions (either card): dense_align=64 + hoist: one seed 5-15% faster than hoist alone,
+  # 8 seeds 15-30% faster; + conv_in_align=8: a further 2-5% at one seed and 3-6% at 8; hoist at
+  # 8 seeds within +-3% of plain; width 304 within 15% of 320's TFLOP/s (alignment, not tiles).
+  A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 --unroll 15 --iters 30 --no-flops"
+  timeout 230 $A --hoist 1 --align 0,64 --out "$OUT/agent_bf16_u15_h1_align.json"
+  timeout 130 $A --hoist 1 --align 64 --conv-in-align 8 --out "$OUT/agent_bf16_u15_h1_a64_c8.json"
+  timeout 130 $A --no-single --hoist 0 --align 0,64 --out "$OUT/agent_bf16_u15_h0_align.json"
   timeout 40 python3 scripts/bench_matmul.py --dtypes bfloat16 --out "$OUT/matmul.json"
-  timeout 250 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
-    --unroll 15 --hoist 1 --align 0,64 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_h1_align.json"
-  timeout 150 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 \
-    --no-single --unroll 15 --hoist 0 --align 0,64 --iters 30 --no-flops --out "$OUT/agent_bf16_u15_h0_align.json"
   ;;
 esac

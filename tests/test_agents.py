@@ -251,11 +251,14 @@ def test_padded_mlps_equal_the_unpadded_ones():
     for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
       assert g.shape == w.shape and g.dtype == w.dtype
       assert float(jnp.max(jnp.abs(g - w))) <= tol * (float(jnp.max(jnp.abs(w))) + 1e-6), (g.shape, dtype)
-  nets = world_model.build(agents.VARIANTS["infopower-nwj"].replace(dense_align=64, **agents.DEBUG_OVERRIDES),
-                           OBS, A)
+  nets = world_model.build(agents.VARIANTS["infopower-nwj"].replace(
+      dense_align=64, conv_in_align=8, **agents.DEBUG_OVERRIDES), OBS, A)
   assert all(m.align == 64 for m in (nets.reward, nets.inverse, nets.actor, nets.value))
+  assert nets.encoder.in_align == 8   # its values: tests/test_conv.py (seedloop, in_align=8)
   with pytest.raises(ValueError, match="dense_align must be >= 0"):
     agents.AgentConfig(dense_align=-1)
+  with pytest.raises(ValueError, match="conv_in_align must be >= 0"):
+    agents.AgentConfig(conv_in_align=-1)
 
 
 def test_bad_inputs_raise_clear_errors():

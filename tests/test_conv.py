@@ -40,11 +40,12 @@ def test_patch_conv_gradients_and_vmap_over_weights_match(fold_bias):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("impl", ["patches", "s2d", "seedloop"])
-def test_encoder_impls_share_params_and_agree(impl):
+@pytest.mark.parametrize("impl,in_align", [("patches", 0), ("s2d", 0), ("seedloop", 0),
+                                           ("seedloop", 8)])
+def test_encoder_impls_share_params_and_agree(impl, in_align):
   obs = jax.random.randint(jax.random.PRNGKey(2), (2, 3, 32, 32, 3), 0, 256).astype(jnp.uint8)
   lax_enc = networks.Encoder((8, 16, 16), conv_impl="lax")
-  fast_enc = networks.Encoder((8, 16, 16), conv_impl=impl)
+  fast_enc = networks.Encoder((8, 16, 16), conv_impl=impl, in_align=in_align)
   params = lax_enc.init(jax.random.PRNGKey(3), obs)
   np.testing.assert_allclose(fast_enc.apply(params, obs), lax_enc.apply(params, obs), rtol=1e-5, atol=1e-5)
 
@@ -68,20 +69,24 @@ def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
     np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("hw,c,o,stride,transpose", [
-    ((31, 31), 4, 6, (2, 2), False), ((9, 8), 2, 5, (1, 2), False), ((5, 3), 3, 2, (2, 1), True)])
-def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride, transpose):
+@pytest.mark.parametrize("hw,c,o,stride,transpose,in_align", [
+    ((31, 31), 4, 6, (2, 2), False, 0), ((9, 8), 2, 5, (1, 2), False, 0),
+    ((5, 3), 3, 2, (2, 1), True, 0), ((13, 13), 3, 4, (2, 2), False, 8)])
+def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride, transpose, in_align):
   """seedloop_conv's vmap rules (a loop over per-seed weights; shared weights folded into the
   batch) and its custom VJP against nn.Conv / nn.ConvTranspose on fresh random inputs: values and
   gradients (input, kernel, bias) under vmap over seeds of vmap over groups sharing their seed's
-  weights, and the same without the outer vmap."""
+  weights, and the same without the outer vmap. in_align=8: the input channels 3 padded to 8
+  (the encoder's first layer with conv_in_align)."""
   kx, kp, kb, kc = jax.random.split(jax.random.PRNGKey(hw[0] * 11 + c), 4)
   x = jax.random.normal(kx, (2, 3, 2) + hw + (c,))                 # [seeds, groups, N, H, W, C]
   ref = (nn.ConvTranspose(o, (4, 4), strides=stride, padding="SAME") if transpose
          else nn.Conv(o, (4, 4), strides=stride, padding="VALID"))
   params = jax.vmap(ref.init)(jax.random.split(kp, 2), x[:, 0])
   params["params"]["bias"] = jax.random.normal(kb, (2, o))
-  fast = conv.SeedLoopConv(o, (4, 4), stride, transpose=transpose)
+  fast = conv.SeedLoopConv(o, (4, 4), stride, transpose=transpose, in_align=in_align)
+  assert jax.tree.map(jnp.shape, fast.init(kp, x[0, 0])) == jax.tree.map(lambda a: a.shape[1:],
+                                                                          params)
   groups = lambda m: jax.vmap(m.apply, (None, 0))                  # one seed, its groups
   cot = jax.random.normal(kc, jax.vmap(groups(ref))(params, x).shape)
 

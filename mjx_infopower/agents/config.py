@@ -157,6 +157,11 @@ class AgentConfig:
                                   # Speed only: bf16 rows of 300 are not 16-byte aligned and ran
                                   # ~4x slower per FLOP than 320 on an H200 (bench_matmul.py).
                                   # hoist_scan_grads hoists these padded layers too
+  conv_in_align: int = 0          # > 1: the seedloop encoder's convs take their input channels
+                                  # zero-padded to a multiple of this (the first layer's 3 -> 8
+                                  # at 8: cuDNN's bf16 tensor-core kernels; the same params and
+                                  # values; conv.SeedLoopConv.in_align). Speed only; no effect on
+                                  # the patch forms
   conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
                                   # (resolve_conv_impl: on a GPU the encoder's seedloop and the
                                   # decoder's patches, patches elsewhere) |
@@ -210,6 +215,8 @@ class AgentConfig:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.dense_align < 0:
       raise ValueError(f"dense_align must be >= 0 (0 = off), got {self.dense_align}")
+    if self.conv_in_align < 0:
+      raise ValueError(f"conv_in_align must be >= 0 (0 = off), got {self.conv_in_align}")
     if not self.encoder_channels:
       raise ValueError("encoder_channels must name at least one conv layer")
     if not 0.0 <= self.lambda_ <= 1.0 or not 0.0 < self.discount <= 1.0:

@@ -235,14 +235,26 @@ seedloop_conv.defvjp(_seedloop_fwd, _seedloop_bwd)
 class SeedLoopConv(_PatchConvBase):
   """Drop-in for `nn.Conv(features, kernel_size, strides, padding="VALID")` on [N, H, W, C]
   inputs (same params), or with `transpose` for `nn.ConvTranspose(..., padding="SAME")`, by
-  seedloop_conv: the library conv, looped over seeds under vmap."""
+  seedloop_conv: the library conv, looped over seeds under vmap.
+
+  in_align > 1: the conv runs on C rounded up to a multiple of it, x and the kernel's input
+  channels zero-padded (the same params and values; the pads' transposes slice the gradients).
+  Speed only: on an H100 cuDNN ran the encoder's first conv (C = 3, bf16) with a generic engine
+  (`convolve_common_engine_float_NHWC`, ~15 TFLOP/s: 0.48 ms a seed, thirty-sixth session's
+  trace); its tensor-core kernels want C a multiple of 8 (AgentConfig.conv_in_align)."""
   transpose: bool = False
+  in_align: int = 0
 
   @nn.compact
   def __call__(self, x):
     x, kernel, bias = self._params(x)
     if x.ndim != 4:
       raise ValueError(f"SeedLoopConv takes [N, H, W, C] inputs, got {x.shape}")
+    c = x.shape[-1]
+    pad = -(-c // self.in_align) * self.in_align - c if self.in_align > 1 else 0
+    if pad:
+      x = jnp.pad(x, ((0, 0),) * 3 + ((0, pad),))
+      kernel = jnp.pad(kernel, ((0, 0), (0, 0), (0, pad), (0, 0)))
     return seedloop_conv(x, kernel, bias, tuple(self.strides), self.transpose)
 
 

@@ -103,6 +103,9 @@ class Encoder(nn.Module):
   conv_impl: str = "patches"   # "patches" / "s2d": agents/conv.PatchConv (same params), strided
                                # or space-to-depth slices; "seedloop": conv.SeedLoopConv (the
                                # library conv, one per seed under vmap); "lax": nn.Conv
+  in_align: int = 0            # seedloop: each conv's input channels zero-padded to a multiple
+                               # of this (conv.SeedLoopConv.in_align; the first layer's 3). The
+                               # patch forms need none: their matmul's K is kh * kw * C = 48
 
   @nn.compact
   def __call__(self, obs):
@@ -114,7 +117,8 @@ class Encoder(nn.Module):
         layer = conv.PatchConv(c, k, strides=(2, 2), dtype=self.dtype, s2d=self.conv_impl == "s2d",
                                name=f"Conv_{i}")
       elif self.conv_impl == "seedloop":
-        layer = conv.SeedLoopConv(c, k, strides=(2, 2), dtype=self.dtype, name=f"Conv_{i}")
+        layer = conv.SeedLoopConv(c, k, strides=(2, 2), dtype=self.dtype, in_align=self.in_align,
+                                  name=f"Conv_{i}")
       else:
         layer = nn.Conv(c, k, strides=(2, 2), padding="VALID", dtype=self.dtype, name=f"Conv_{i}")
       x = nn.relu(layer(x))

@@ -57,7 +57,8 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
   mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt, align=cfg.dense_align)
   return Nets(
       encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt,
-                               conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl)),
+                               conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl),
+                               in_align=cfg.conv_in_align),
       rssm=rssm.RSSM(cfg.deter, cfg.stoch, cfg.rssm_hidden, cfg.min_std, dtype=dt),
       reward=networks.MLP(1, **mlp),
       inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
