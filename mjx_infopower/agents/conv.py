@@ -104,6 +104,12 @@ def space_to_depth_conv(x: jax.Array, kernel: jax.Array, bias: jax.Array) -> jax
   return conv2d_patches_bias(y, k2, bias, (1, 1))
 
 
+def round_up(n: int, align: int) -> int:
+  """n rounded up to a multiple of `align` (n itself for align <= 1): the padded widths of
+  SeedLoopConv.in_align and of networks.PaddedDense (AgentConfig.dense_align)."""
+  return n if align <= 1 else -(-n // align) * align
+
+
 class _PatchConvBase(nn.Module):
   """The fields and parameters of flax's nn.Conv / nn.ConvTranspose that the patch convs keep."""
   features: int
@@ -250,8 +256,7 @@ class SeedLoopConv(_PatchConvBase):
     x, kernel, bias = self._params(x)
     if x.ndim != 4:
       raise ValueError(f"SeedLoopConv takes [N, H, W, C] inputs, got {x.shape}")
-    c = x.shape[-1]
-    pad = -(-c // self.in_align) * self.in_align - c if self.in_align > 1 else 0
+    pad = round_up(x.shape[-1], self.in_align) - x.shape[-1]
     if pad:
       x = jnp.pad(x, ((0, 0),) * 3 + ((0, pad),))
       kernel = jnp.pad(kernel, ((0, 0), (0, 0), (0, pad), (0, 0)))

@@ -37,17 +37,12 @@ def encoder_output_size(image_hw: Sequence[int], channels: Sequence[int], kernel
   return h * w * channels[-1]
 
 
-def round_up(n: int, align: int) -> int:
-  """n rounded up to a multiple of `align` (n itself for align <= 1)."""
-  return n if align <= 1 else -(-n // align) * align
-
-
 class PaddedDense(nn.Module):
   """nn.Dense's parameters (same names, shapes and init), computed at padded widths.
 
-  Takes x [..., in_p] whose columns past `in_features` are zero and returns [..., out_p], out_p =
-  round_up(features, align), whose extra columns are exactly zero: the kernel and bias are padded
-  with zeros for the matmul only. So a stack of these computes the unpadded network exactly (the
+  Takes x [..., in_p] whose columns past `in_features` are zero and returns [..., out_p],
+  out_p = conv.round_up(features, align), whose extra columns are exactly zero: the kernel and
+  bias are padded with zeros for the matmul only. So a stack of these computes the unpadded network exactly (the
   padded products add zeros; ELU(0) = 0) while the GEMMs run at widths the GPU's tensor-core
   kernels take (bf16 rows of 300 are not 16-byte aligned: see scripts/bench_matmul.py). The
   gradients reach only the logical parameters (a pad's transpose is a slice).
@@ -62,7 +57,7 @@ class PaddedDense(nn.Module):
     kernel = self.param("kernel", nn.initializers.lecun_normal(), (self.in_features, self.features),
                         jnp.float32)
     bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-    out_p = round_up(self.features, self.align)
+    out_p = conv.round_up(self.features, self.align)
     kernel = jnp.pad(kernel, ((0, x.shape[-1] - self.in_features), (0, out_p - self.features)))
     bias = jnp.pad(bias, (0, out_p - self.features))
     return x.astype(self.dtype) @ kernel.astype(self.dtype) + bias.astype(self.dtype)
@@ -88,7 +83,8 @@ class MLP(nn.Module):
         x = nn.elu(nn.Dense(self.units, dtype=self.dtype)(x))
       return nn.Dense(self.out, dtype=self.dtype)(x).astype(jnp.float32)
     widths = [x.shape[-1]] + [self.units] * self.layers + [self.out]
-    x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, round_up(widths[0], self.align) - widths[0])])
+    pad_in = conv.round_up(widths[0], self.align) - widths[0]
+    x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, pad_in)])
     for i in range(self.layers + 1):   # named as nn.Dense auto-names them: one param tree
       x = PaddedDense(widths[i + 1], widths[i], self.align, self.dtype, name=f"Dense_{i}")(x)
       x = nn.elu(x) if i < self.layers else x

@@ -51,8 +51,8 @@ def _dense_interceptor(params, on_dense):
     k = index.get(id(variables.get("kernel")))
     if k is None:   # a Dense whose params are not `params`' leaves: left as it is
       return next_fun(*args, **kwargs)
-    if len(args) != 1 or kwargs or getattr(mod, "dot_general", None) is not None or getattr(
-        mod, "dot_general_cls", None) is not None:
+    custom_dot = any(getattr(mod, a, None) is not None for a in ("dot_general", "dot_general_cls"))
+    if len(args) != 1 or kwargs or custom_dot:   # (PaddedDense has neither attribute)
       raise ValueError(f"scan_grads: Dense {mod.name!r} called in an unsupported form")
     b = index[id(variables["bias"])] if "bias" in variables else None
     key = (k, calls[k])
