@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 
@@ -32,6 +33,20 @@ def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) 
   from mjx_infopower.train import logs
   overrides = json.loads(overrides)
   real = overrides.pop("_real", False)      # the debug preset on the real env and agent
+  term_after = overrides.pop("_sigterm_after", 0)
+  if term_after:   # SIGTERM to this process alone once it has gathered that many iterations' metrics
+    from mjx_infopower.train import sharding
+    to_host, seen = sharding.to_host, []
+
+    def to_host_then_maybe_term(tree):
+      out = to_host(tree)
+      if isinstance(tree, dict) and "train/return" in tree:
+        seen.append(1)
+        if len(seen) == term_after:
+          os.kill(os.getpid(), signal.SIGTERM)
+      return out
+
+    sharding.to_host = to_host_then_maybe_term
   cfg = config.load("debug", **overrides) if real else config.load("debug", **{**SMALL, **overrides})
   if kill_after_iteration > 0:
     write = logs.RunLogger.write
@@ -47,15 +62,29 @@ def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) 
   loop.run(cfg, logdir, resume=resume, **({} if real else _factories()))
 
 
-def _run(logdir, resume=False, kill=0, **overrides):
+def _start(logdir, resume=False, kill=0, **overrides) -> subprocess.Popen:
   code = ("import sys; from tests.test_train_run import drive; "
           "drive(sys.argv[1], sys.argv[2] == '1', int(sys.argv[3]), sys.argv[4])")
   env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu", "MUJOCO_GL": "osmesa",
          "PYOPENGL_PLATFORM": "osmesa",
          "JAX_COMPILATION_CACHE_DIR": os.path.join(ROOT, ".cache", "jax")}
-  return subprocess.run([sys.executable, "-c", code, logdir, "1" if resume else "0", str(kill),
-                         json.dumps(overrides)], cwd=ROOT, env=env, capture_output=True, text=True,
-                        timeout=600)
+  return subprocess.Popen([sys.executable, "-c", code, logdir, "1" if resume else "0", str(kill),
+                           json.dumps(overrides)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+
+
+def _wait(proc: subprocess.Popen, timeout: float = 600) -> subprocess.CompletedProcess:
+  try:
+    out, err = proc.communicate(timeout=timeout)
+  except subprocess.TimeoutExpired:
+    proc.kill()
+    out, err = proc.communicate()
+    err += f"\n[test] killed after {timeout} s"
+  return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def _run(logdir, resume=False, kill=0, **overrides):
+  return _wait(_start(logdir, resume, kill, **overrides))
 
 
 def _metrics(logdir):
@@ -161,6 +190,48 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   assert r.returncode == 0, r.stderr[-3000:]
   assert "starting the run over" in r.stdout
   assert _metrics(early) == a
+
+
+def _free_port() -> int:
+  with socket.socket() as s:
+    s.bind(("localhost", 0))
+    return s.getsockname()[1]
+
+
+def test_two_processes_equal_one_and_a_signal_to_one_stops_both(tmp_path):
+  """Multi-host (jax.distributed over 2 CPU processes on this machine, one device each, one shared
+  logdir): the per-seed records equal a one-process run's; a SIGTERM that reaches process 1 alone
+  (after its iteration 3) stops both processes after that iteration, with a checkpoint; and that
+  2-process checkpoint resumes in one process to the uninterrupted run's records. Floats agree to
+  ~1e-6, not bitwise: one device runs both seeds, two run one each (test_sharding.py's note)."""
+  ref, multi = str(tmp_path / "ref"), str(tmp_path / "multi")
+  port = _free_port()
+  dist = [dict(distributed=True, coordinator_address=f"localhost:{port}", num_processes=2,
+               process_id=i) for i in range(2)]
+  procs = [_start(multi, **dist[0]), _start(multi, _sigterm_after=3, **dist[1])]
+  r = _run(ref)
+  assert r.returncode == 0, r.stderr[-3000:]
+  p0, p1 = (_wait(p, timeout=240) for p in procs)
+  assert p0.returncode == 0 and p1.returncode == 0, (p0.stderr[-3000:], p1.stderr[-3000:])
+  assert "signal" in p1.stdout and "2 seeds on 2 cpu device(s)" in p0.stdout, (p0.stdout, p1.stdout)
+  assert "another process got a stop signal: checkpointing iteration 3" in p0.stdout, p0.stdout
+  assert p1.stdout.count("[train]") == 1, p1.stdout       # process 1 logs nothing but its signal
+  assert [os.path.basename(p) for p in checkpoint.complete(multi)] == ["iter_00000002", "iter_00000003"]
+  with open(os.path.join(multi, "summary.json")) as f:
+    assert json.load(f)["finished"] is False
+  assert max(m["iteration"] for m in _metrics(multi)) == 3
+
+  r = _run(multi, resume=True)            # one process, one device
+  assert r.returncode == 0 and "resumed" in r.stdout, r.stderr[-3000:]
+  a, b = _metrics(ref), _metrics(multi)
+  assert len(a) == len(b) and max(m["iteration"] for m in a) == 5
+  for x, y in zip(a, b):
+    assert x.keys() == y.keys(), (x.keys(), y.keys())
+    for k in x:
+      if isinstance(x[k], float):
+        assert abs(x[k] - y[k]) <= 1e-6 + 1e-5 * abs(x[k]), (k, x, y)
+      else:
+        assert x[k] == y[k], (k, x, y)
 
 
 @pytest.mark.slow

@@ -21,6 +21,7 @@ import jax
 import orbax.checkpoint as ocp
 
 from mjx_infopower.train import config as config_lib
+from mjx_infopower.train import sharding
 
 DIR = "checkpoints"
 KEEP = 2
@@ -44,7 +45,7 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
   if os.path.exists(path):  # left by a process killed mid-save (orbax's temporary directory)
     if jax.process_index() == 0:
       shutil.rmtree(path)
-    _sync("mjx_infopower_checkpoint_clear")
+    sharding.sync("mjx_infopower_checkpoint_clear")
   ckptr = ocp.StandardCheckpointer()
   ckptr.save(os.path.join(path, "state"), state)
   ckptr.wait_until_finished()
@@ -59,14 +60,8 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
     for old in complete(logdir)[:-KEEP]:
       os.remove(os.path.join(old, "meta.json"))   # first: a half-deleted one is not "complete"
       shutil.rmtree(old, ignore_errors=True)
-  return path
-
-
-def _sync(name: str) -> None:
-  """All processes wait here (multi-host); nothing with one process."""
-  if jax.process_count() > 1:
-    from jax.experimental import multihost_utils
-    multihost_utils.sync_global_devices(name)
+  sharding.sync("mjx_infopower_checkpoint_saved")  # every process leaves with meta.json written,
+  return path                                      # so a re-save's check above agrees on all
 
 
 def flags_warning(meta: dict, xla_flags: str) -> str | None:

@@ -122,6 +122,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   sharding.maybe_initialize_distributed(cfg)
   main = jax.process_index() == 0
   _prepare_logdir(logdir, resume)
+  sharding.sync("mjx_infopower_logdir_checked")   # every process checks before the main one writes
 
   env = env_factory(cfg, "train")
   eval_env = env_factory(cfg, "test")
@@ -238,7 +239,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
         host = sharding.to_host({"env_steps": state.env_steps})
         for rec in _records(cfg, host["env_steps"], 0, ev, {}):
           logger and logger.write(rec)
-      while it < n_iter and not flag.stop:
+      while it < n_iter and not sharding.any_process(flag.stop):
         t0 = time.time()
         state, m = iter_v(state)
         m = sharding.to_host(m)
@@ -263,6 +264,9 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
         if it % cfg.checkpoint_every == 0:
           logger and logger.flush()     # TensorBoard's events up to the checkpoint reach the disk
           checkpoint.save(logdir, state, it, int(host["env_steps"][0]), cfg, cfg.capacity(L))
+      if it < n_iter and not flag.stop and main:
+        print(f"\n[train] another process got a stop signal: checkpointing iteration {it} and "
+              "stopping with it", flush=True)
     # normal end or a stop signal: the state matches the last logged iteration
     logger and logger.flush()
     checkpoint.save(logdir, state, it, int(sharding.to_host(state.env_steps)[0]), cfg, cfg.capacity(L))

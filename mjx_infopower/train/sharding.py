@@ -94,6 +94,24 @@ def to_host(tree):
   return jax.tree.map(np.asarray, tree)
 
 
+def sync(name: str) -> None:
+  """All processes wait here (multi-host); nothing with one process."""
+  if jax.process_count() > 1:
+    from jax.experimental import multihost_utils
+    multihost_utils.sync_global_devices(name)
+
+
+def any_process(flag: bool) -> bool:
+  """`flag` OR-ed over all processes (multi-host: an allgather of one bool), the same answer on
+  every process. The loop's stop check goes through it: a signal that reaches some processes an
+  iteration before others (or not at all) would otherwise send them down different paths, one to
+  its checkpoint's collectives and one to the next iteration's, and the run hangs."""
+  if jax.process_count() == 1:
+    return bool(flag)
+  from jax.experimental import multihost_utils
+  return bool(np.any(multihost_utils.process_allgather(np.asarray(flag, bool))))
+
+
 def _per_device(fn, mesh: Mesh, in_specs):
   """`fn` (already vmapped over seeds) as a shard_map over the seed axis: each device runs it on
   its own seeds. No replication check: every output is split over seeds, and the check has no
