@@ -59,6 +59,9 @@ def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) 
       return out
 
     logs.RunLogger.write = write_then_maybe_die
+  if cfg.distributed:   # initialised already, as a sweep's second run finds it: run must not redo it
+    from mjx_infopower.train import sharding
+    sharding.maybe_initialize_distributed(cfg)
   loop.run(cfg, logdir, resume=resume, **({} if real else _factories()))
 
 

@@ -22,8 +22,9 @@ AXIS = "seed"
 
 
 def maybe_initialize_distributed(cfg) -> None:
-  """Calls `jax.distributed.initialize` when `cfg.distributed` (arguments left out auto-detect)."""
-  if not cfg.distributed:
+  """Calls `jax.distributed.initialize` when `cfg.distributed` (arguments left out auto-detect),
+  once per process: a sweep's later runs (and a caller that initialised first) find it done."""
+  if not cfg.distributed or jax.distributed.is_initialized():
     return
   kwargs = {}
   if cfg.coordinator_address:

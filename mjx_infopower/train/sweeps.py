@@ -215,6 +215,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"mjx-infopower sweep: error: {e}", file=sys.stderr)
     return 2
   sw = SWEEPS[args.sweep]
+  import jax
+  if jax.process_index() != 0:   # multi-host: the first process writes the sweep's table and plot
+    return 0
   records = plots.load_records([os.path.join(root, n) for n, _, _ in runs])
   by_label = {}
   for (run_name, labels, cfg) in runs:
