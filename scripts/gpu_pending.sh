@@ -143,7 +143,14 @@ case "${1:-1}" in
   # Predictions (either card): dense_align=64 + hoist: one seed 5-15% faster than hoist alone,
   # 8 seeds 15-30% faster; + conv_in_align=8: a further 2-5% at one seed and 3-6% at 8; hoist at
   # 8 seeds within +-3% of plain; width 304 within 15% of 320's TFLOP/s (alignment, not tiles).
+  # Since the thirty-ninth session the lambda-returns are one matmul and the clip's norm one
+  # reduction (-163 launches of one seed's 1,980 by scripts/hlo_offline.py); the first step times
+  # the code before that (.gpu_base/: `git archive` of the commit before, carried) in the same
+  # call. Prediction: the new code's one-seed hoisted row 1.5-3% faster than .gpu_base's (about
+  # 1.6 us a launch, as the hoist's -782 launches bought -1.22 ms); at 8 seeds within 1%.
   A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 --unroll 15 --iters 30 --no-flops"
+  [ -d .gpu_base ] && env PYTHONPATH="$PWD/.gpu_base:$PYTHONPATH" timeout 110 python3 .gpu_base/scripts/bench_agent.py --variants infopower-nwj \
+    --dtypes bfloat16 --seeds 0 --unroll 15 --iters 30 --no-flops --hoist 1 --out "$OUT/agent_bf16_u15_h1_base.json"
   timeout 230 $A --hoist 1 --align 0,64 --out "$OUT/agent_bf16_u15_h1_align.json"
   timeout 130 $A --hoist 1 --align 64 --conv-in-align 8 --out "$OUT/agent_bf16_u15_h1_a64_c8.json"
   timeout 130 $A --no-single --hoist 0 --align 0,64 --out "$OUT/agent_bf16_u15_h0_align.json"

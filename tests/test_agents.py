@@ -261,6 +261,36 @@ def test_padded_mlps_equal_the_unpadded_ones():
     agents.AgentConfig(conv_in_align=-1)
 
 
+@pytest.mark.parametrize("scale", [0.01, 100.0])   # below and above the clip at 1
+def test_clip_by_global_norm_equals_optax(scale):
+  """The agent's clipping (one concatenated reduction for the norm) on a fresh random tree: equal
+  to optax's on f32 leaves, and to the exact (f64) clip with a bf16 leaf in the tree too (optax
+  squares a bf16 leaf in bf16, ~2e-5 off); the same (empty) optimiser state, so the Adam chain's
+  checkpoints keep their layout."""
+  from mjx_infopower.agents import agent as agent_lib
+  import optax
+  keys = jax.random.split(jax.random.PRNGKey(int(scale)), 4)
+  f32 = {"a": scale * jax.random.normal(keys[0], (7, 5)), "b": [scale * jax.random.normal(keys[1], (3,))],
+         "c": scale * jax.random.normal(keys[3], ())}
+  mixed = {**f32, "d": (scale * jax.random.normal(keys[2], (2, 4, 3))).astype(jnp.bfloat16)}
+  ours, ref = agent_lib.clip_by_global_norm(1.0), optax.clip_by_global_norm(1.0)
+  assert jax.tree.structure(ours.init(mixed)) == jax.tree.structure(ref.init(mixed))
+  out, ref_out = ours.update(f32, ours.init(f32))[0], ref.update(f32, ref.init(f32))[0]
+  assert jax.tree.structure(out) == jax.tree.structure(ref_out)
+  for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(ref_out)):
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8)
+  exact = np.sqrt(sum(np.sum(np.asarray(x, np.float64) ** 2) for x in jax.tree.leaves(mixed)))
+  np.testing.assert_allclose(jnp.sqrt(agent_lib.squared_norm(mixed)), exact, rtol=1e-6)
+  out = ours.update(mixed, ours.init(mixed))[0]
+  for a, x in zip(jax.tree.leaves(out), jax.tree.leaves(mixed)):
+    assert a.dtype == x.dtype
+    want = np.asarray(x, np.float64) * min(1.0, 1.0 / exact)
+    np.testing.assert_allclose(np.asarray(a, np.float64), want, rtol=1e-2 if a.dtype == jnp.bfloat16 else 1e-5)
+  cfg = agents.AgentConfig()
+  assert (jax.tree.structure(agent_lib._optimizer(1e-3, cfg).init(mixed))
+          == jax.tree.structure(optax.chain(optax.clip_by_global_norm(1.0), optax.adam(1e-3)).init(mixed)))
+
+
 def test_bad_inputs_raise_clear_errors():
   agent, _, _ = compiled()
   ts = agent.init(jax.random.PRNGKey(0))

@@ -108,11 +108,28 @@ def test_lambda_return_by_hand():
   # R_1 = 2 + 0.5 * (0.5 * 30 + 0.5 * 30) = 17
   # R_0 = 1 + 0.5 * (0.5 * V_1 + 0.5 * R_1) = 1 + 0.5 * (10 + 8.5) = 10.25
   r, v, b = jnp.array([[1.0], [2.0]]), jnp.array([[10.0], [20.0]]), jnp.array([30.0])
-  np.testing.assert_allclose(behavior.lambda_return(r, v, b, 0.5, 0.5)[:, 0], [10.25, 17.0])
-  # lambda = 1: Monte Carlo with bootstrap, R_0 = 1 + 0.5 * (2 + 0.5 * 30) = 9.5.
-  np.testing.assert_allclose(behavior.lambda_return(r, v, b, 0.5, 1.0)[:, 0], [9.5, 17.0])
-  # lambda = 0: one-step TD, R_0 = 1 + 0.5 * 20 = 11.
-  np.testing.assert_allclose(behavior.lambda_return(r, v, b, 0.5, 0.0)[:, 0], [11.0, 17.0])
+  for fn in (behavior.lambda_return, behavior.lambda_return_scan):
+    np.testing.assert_allclose(fn(r, v, b, 0.5, 0.5)[:, 0], [10.25, 17.0])
+    # lambda = 1: Monte Carlo with bootstrap, R_0 = 1 + 0.5 * (2 + 0.5 * 30) = 9.5.
+    np.testing.assert_allclose(fn(r, v, b, 0.5, 1.0)[:, 0], [9.5, 17.0])
+    # lambda = 0: one-step TD, R_0 = 1 + 0.5 * 20 = 11.
+    np.testing.assert_allclose(fn(r, v, b, 0.5, 0.0)[:, 0], [11.0, 17.0])
+
+
+@pytest.mark.parametrize("shape, lambda_", [((14, 37), 0.95), ((5, 3, 2), 0.0), ((1, 4), 1.0)])
+def test_lambda_return_closed_form_equals_the_recurrence(shape, lambda_):
+  """The closed form (one [K, K] matmul) against the reversed scan on fresh random inputs:
+  values and the gradients with respect to reward, value and bootstrap."""
+  k_r, k_v, k_b, k_w = jax.random.split(jax.random.PRNGKey(shape[0] + int(10 * lambda_)), 4)
+  r, v = jax.random.normal(k_r, shape), 10.0 * jax.random.normal(k_v, shape)
+  b, w = 10.0 * jax.random.normal(k_b, shape[1:]), jax.random.normal(k_w, shape)
+  loss = lambda fn: lambda r, v, b: jnp.sum(w * fn(r, v, b, 0.99, lambda_))
+  np.testing.assert_allclose(behavior.lambda_return(r, v, b, 0.99, lambda_),
+                             behavior.lambda_return_scan(r, v, b, 0.99, lambda_), rtol=1e-5, atol=1e-4)
+  g_fast = jax.grad(loss(behavior.lambda_return), argnums=(0, 1, 2))(r, v, b)
+  g_ref = jax.grad(loss(behavior.lambda_return_scan), argnums=(0, 1, 2))(r, v, b)
+  for a, c in zip(g_fast, g_ref):
+    np.testing.assert_allclose(a, c, rtol=1e-5, atol=1e-5)
 
 
 def test_dual_update_direction():

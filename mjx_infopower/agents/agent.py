@@ -30,12 +30,30 @@ class TrainState:
   step: jax.Array       # number of updates done (int32 [])
 
 
-def _global_norm(tree):
-  return jnp.sqrt(sum(jnp.sum(jnp.square(x.astype(jnp.float32))) for x in jax.tree.leaves(tree)))
+def squared_norm(tree):
+  """The sum of squares of every leaf (f32), as optax.tree.norm(squared=True), as one reduction
+  over the leaves concatenated: a sum of per-leaf reductions is a kernel per leaf and one per
+  scalar add on a GPU (~125 launches per update for the clipping; docs/PERF_NOTES.md,
+  thirty-ninth session); the concatenation costs one copy of the gradients."""
+  leaves = [jnp.ravel(x).astype(jnp.float32) for x in jax.tree.leaves(tree)]
+  return jnp.sum(jnp.square(jnp.concatenate(leaves))) if leaves else jnp.float32(0.0)
+
+
+def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
+  """optax.clip_by_global_norm (0.2.9's form, its masked sqrt included) with the norm from
+  `squared_norm`; the same empty state, so checkpoints are unchanged."""
+  def update(updates, state, params=None):
+    del params
+    sq = squared_norm(updates)
+    trigger = jnp.sqrt(sq) < max_norm
+    norm = jnp.sqrt(jnp.where(trigger, 1.0, sq))   # the unused branch's VJP stays finite
+    return jax.tree.map(lambda t: jax.lax.select(trigger, t, (t / norm.astype(t.dtype)) * max_norm),
+                        updates), state
+  return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
 
 
 def _optimizer(lr: float, cfg: config_lib.AgentConfig):
-  return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(lr, eps=cfg.adam_eps))
+  return optax.chain(clip_by_global_norm(cfg.grad_clip), optax.adam(lr, eps=cfg.adam_eps))
 
 
 class Agent:
@@ -105,7 +123,7 @@ class Agent:
       with jax.named_scope("optimizer"):
         upd, new_opt[k] = self.opt[k].update(grads[k], ts.opt_state[k], params[k])
         new_params[k] = optax.apply_updates(params[k], upd)
-        metrics["grad_norm/" + k] = _global_norm(grads[k])
+        metrics["grad_norm/" + k] = jnp.sqrt(squared_norm(grads[k]))
     metrics.update({"dual/lambda": lam, "constraint/c0": ts.c0})
     metrics = {k: jnp.asarray(v, jnp.float32) for k, v in metrics.items()}
     new_ts = ts.replace(params=new_params, opt_state=new_opt, lam=lam, step=ts.step + 1)

@@ -19,27 +19,51 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjx_infopower.agents import config as config_lib, dists, empowerment, rssm
 
 
+def _lambda_inputs(reward, value, bootstrap, discount: float, lambda_: float):
+  assert reward.shape == value.shape and bootstrap.shape == value.shape[1:], (
+      reward.shape, value.shape, bootstrap.shape)
+  next_value = jnp.concatenate([value[1:], bootstrap[None]], 0)
+  return reward + discount * (1.0 - lambda_) * next_value
+
+
 def lambda_return(reward, value, bootstrap, discount: float, lambda_: float):
-  """Dreamer's TD(lambda) return over the time axis 0 (reversed lax.scan):
+  """Dreamer's TD(lambda) return over the time axis 0:
 
       R_k = r_k + discount * ((1 - lambda) V_{k+1} + lambda R_{k+1}),  R_{K} := bootstrap,
 
   with V_{k+1} = value[k + 1] for k < K - 1 and bootstrap for k = K - 1. reward, value [K, N].
+  Computed in closed form, R = M x + g^(K - k) bootstrap with x_k = r_k + discount (1 - lambda)
+  V_{k+1}, g = discount lambda and M[k, j] = g^(j - k) for j >= k: one [K, K] matmul (f32 at full
+  precision) instead of the recurrence's K dependent steps, which cost ~8 kernel launches each
+  forward and backward on a GPU (the one-seed update's 114 in `returns`; docs/PERF_NOTES.md,
+  thirty-ninth session). `lambda_return_scan` is the recurrence itself, the reference.
   """
-  assert reward.shape == value.shape and bootstrap.shape == value.shape[1:], (
-      reward.shape, value.shape, bootstrap.shape)
-  next_value = jnp.concatenate([value[1:], bootstrap[None]], 0)
-  inputs = reward + discount * (1.0 - lambda_) * next_value
+  x = _lambda_inputs(reward, value, bootstrap, discount, lambda_)
+  K, g = x.shape[0], discount * lambda_
+  k = np.arange(K)
+  expo = k[None, :] - k[:, None]                                        # j - k
+  weights = np.where(expo >= 0, g ** np.maximum(expo, 0), 0.0)         # [K, K], upper triangle
+  tail = (g ** (K - k)).reshape((K,) + (1,) * (x.ndim - 1))            # g^(K - k)
+  returns = jnp.tensordot(jnp.asarray(weights, x.dtype), x, axes=(1, 0),
+                          precision=jax.lax.Precision.HIGHEST)
+  return returns + jnp.asarray(tail, x.dtype) * bootstrap[None].astype(x.dtype)
+
+
+def lambda_return_scan(reward, value, bootstrap, discount: float, lambda_: float):
+  """`lambda_return` as the reversed lax.scan of its recurrence (the reference it is tested
+  against)."""
+  x = _lambda_inputs(reward, value, bootstrap, discount, lambda_)
 
   def step(agg, inp):
     ret = inp + discount * lambda_ * agg
     return ret, ret
 
-  _, returns = jax.lax.scan(step, bootstrap, inputs, reverse=True)
+  _, returns = jax.lax.scan(step, bootstrap, x, reverse=True)
   return returns
 
 
