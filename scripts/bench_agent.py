@@ -123,10 +123,12 @@ def main(argv=None):
   p.add_argument("--unroll", type=int, default=1, help="AgentConfig.scan_unroll")
   p.add_argument("--hoist", default="0", help="comma-separated AgentConfig.hoist_scan_grads values "
                  "(0/1): the scans' Dense weight gradients per step (0) or after the loop (1)")
-  p.add_argument("--align", default="0", help="comma-separated AgentConfig.dense_align values: "
-                 "the MLPs at widths rounded up to a multiple of it (0: the paper's widths as they are)")
-  p.add_argument("--conv-in-align", default="0", help="comma-separated AgentConfig.conv_in_align "
-                 "values: the seedloop encoder's input channels padded to a multiple of it (0: off)")
+  p.add_argument("--align", default="auto", help="comma-separated AgentConfig.dense_align values: "
+                 "the MLPs at widths rounded up to a multiple of it (0: the paper's widths as they "
+                 "are; auto: the default's choice here, 64 on a GPU)")
+  p.add_argument("--conv-in-align", default="auto", help="comma-separated AgentConfig.conv_in_align "
+                 "values: the seedloop encoder's input channels padded to a multiple of it (0: off; "
+                 "auto: the default's choice here, 8 on a GPU in bfloat16)")
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
@@ -141,16 +143,16 @@ def main(argv=None):
   hoists = args.hoist.split(",")
   if any(h not in ("0", "1") for h in hoists):
     p.error(f"--hoist takes comma-separated 0 / 1, got {args.hoist!r}")
-  def non_negative_ints(flag, text):
+  def alignments(flag, text):   # "auto" -> AgentConfig's AUTO, else integers >= 0
     try:
-      values = [int(a) for a in text.split(",")]
-      if any(a < 0 for a in values):
+      values = [agents_config.AUTO if a.strip() == "auto" else int(a) for a in text.split(",")]
+      if any(a < 0 and a != agents_config.AUTO for a in values):
         raise ValueError
     except ValueError:
-      p.error(f"{flag} takes comma-separated integers >= 0, got {text!r}")
+      p.error(f"{flag} takes comma-separated integers >= 0 or 'auto', got {text!r}")
     return values
-  aligns = non_negative_ints("--align", args.align)
-  conv_aligns = non_negative_ints("--conv-in-align", args.conv_in_align)
+  aligns = alignments("--align", args.align)
+  conv_aligns = alignments("--conv-in-align", args.conv_in_align)
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)
@@ -176,6 +178,8 @@ def main(argv=None):
     r = bench_one(variant, dtype, s, args,
                   dict(overrides, conv_impl=impl, hoist_scan_grads=hoist, dense_align=align,
                        conv_in_align=calign))
+    align = agents_config.resolve_dense_align(align)                 # what it ran at here
+    calign = agents_config.resolve_conv_in_align(calign, dtype)
     r["hoist_scan_grads"], r["dense_align"], r["conv_in_align"] = hoist, align, calign
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"

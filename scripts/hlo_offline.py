@@ -31,6 +31,7 @@ from jax.experimental import topologies  # noqa: E402
 
 from mjx_infopower import agents  # noqa: E402
 from mjx_infopower import outputs  # noqa: E402
+from mjx_infopower.agents import config as agents_config  # noqa: E402
 from mjx_infopower.train import cli  # noqa: E402
 from scripts.bench_agent import make_runner, random_batch  # noqa: E402
 from scripts.profile_agent import hlo_kernels  # noqa: E402
@@ -73,8 +74,6 @@ def main(argv=None):
   p.add_argument("--variant", default="infopower-nwj")
   p.add_argument("--seeds", type=int, default=0, help="0 = one seed without vmap")
   p.add_argument("--dtype", default="bfloat16")
-  p.add_argument("--conv-impl", default="seedloop", help="the GPU's default (conv_impl='auto' "
-                 "would resolve on this CPU)")
   p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                  help="AgentConfig override, value parsed as JSON (e.g. --set scan_unroll=15)")
   p.add_argument("--out", default="hlo_offline.json")
@@ -82,7 +81,8 @@ def main(argv=None):
   args = p.parse_args(argv)
   hlo_path = os.path.splitext(args.out)[0] + ".hlo.txt"
   outputs.check_new(p, args, args.out, hlo_path)
-  overrides = {"conv_impl": args.conv_impl, **cli.parse_overrides(args.set)}
+  overrides = cli.parse_overrides(args.set)
+  agents_config._gpu = lambda: True   # the "auto" choices (conv_impl, alignments) as a GPU makes them
   t0 = time.perf_counter()
   text = compile_update(args.variant, args.seeds, args.dtype, overrides)
   compile_s = time.perf_counter() - t0

@@ -256,9 +256,9 @@ def test_padded_mlps_equal_the_unpadded_ones():
   assert all(m.align == 64 for m in (nets.reward, nets.inverse, nets.actor, nets.value))
   assert nets.encoder.in_align == 8   # its values: tests/test_conv.py (seedloop, in_align=8)
   with pytest.raises(ValueError, match="dense_align must be >= 0"):
-    agents.AgentConfig(dense_align=-1)
+    agents.AgentConfig(dense_align=-2)
   with pytest.raises(ValueError, match="conv_in_align must be >= 0"):
-    agents.AgentConfig(conv_in_align=-1)
+    agents.AgentConfig(conv_in_align=-2)
 
 
 @pytest.mark.parametrize("scale", [0.01, 100.0])   # below and above the clip at 1

@@ -216,5 +216,29 @@ def test_auto_conv_impl_is_seedloop_on_gpu_only(monkeypatch):
   from mjx_infopower.agents import world_model  # pylint: disable=g-import-not-at-top
   nets = world_model.build(agents_config.load("dreamer"), (64, 64, 3), 2)   # as a GPU builds it
   assert (nets.encoder.conv_impl, nets.decoder.conv_impl) == ("seedloop", "patches")
+
+
+def test_auto_alignments_are_on_gpu_only(monkeypatch):
+  """dense_align and conv_in_align default to AUTO: 64 and (in bfloat16) 8 on a GPU, where they
+  measured faster, off on the CPU; an explicit value stays as it is, and the built nets carry it."""
+  from mjx_infopower.agents import config as agents_config  # pylint: disable=g-import-not-at-top
+  from mjx_infopower.agents import world_model  # pylint: disable=g-import-not-at-top
+  cfg = agents_config.AgentConfig()
+  assert cfg.dense_align == cfg.conv_in_align == agents_config.AUTO
+  monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+  assert agents_config.resolve_dense_align(agents_config.AUTO) == 0
+  assert agents_config.resolve_conv_in_align(agents_config.AUTO, "bfloat16") == 0
+  nets = world_model.build(cfg, (64, 64, 3), 2)
+  assert nets.actor.align == 0 and nets.encoder.in_align == 0
+  monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+  assert agents_config.resolve_dense_align(agents_config.AUTO) == 64
+  assert agents_config.resolve_conv_in_align(agents_config.AUTO, "bfloat16") == 8
+  assert agents_config.resolve_conv_in_align(agents_config.AUTO, "float32") == 0
+  for explicit in (0, 16):
+    assert agents_config.resolve_dense_align(explicit) == explicit
+    assert agents_config.resolve_conv_in_align(explicit, "bfloat16") == explicit
+  nets = world_model.build(cfg.replace(compute_dtype="bfloat16"), (64, 64, 3), 2)   # as a GPU builds it
+  assert all(m.align == 64 for m in (nets.reward, nets.inverse, nets.actor, nets.value))
+  assert nets.encoder.in_align == 8 and nets.encoder.conv_impl == "seedloop"
   with pytest.raises(ValueError, match="conv_impl"):
     agents_config.AgentConfig(conv_impl="cudnn")

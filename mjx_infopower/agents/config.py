@@ -63,9 +63,32 @@ def resolve_conv_impl(impl: str, part: str = "encoder") -> str:
     raise ValueError(f"part must be 'encoder' or 'decoder', got {part!r}")
   if impl != "auto":
     return impl
+  return "seedloop" if _gpu() and part == "encoder" else "patches"
+
+
+AUTO = -1   # dense_align / conv_in_align: the value measured fastest on this backend
+
+
+def _gpu() -> bool:
   import jax  # pylint: disable=g-import-not-at-top  (the config module stays jax-free to import)
-  gpu = jax.default_backend() == "gpu"
-  return "seedloop" if gpu and part == "encoder" else "patches"
+  return jax.default_backend() == "gpu"
+
+
+def resolve_dense_align(align: int) -> int:
+  """The MLP width alignment AUTO stands for: 64 on a GPU, where it measured faster in both
+  dtypes (NVIDIA H200, infopower-nwj, one seed / 8 seeds, hoisted scan grads: bf16 + scan unroll
+  15 101.7 -> 116.3 updates/s and 149.6 -> 171.9 seed-updates/s; f32 60.4 -> 61.3 and 99.3 ->
+  103.5; BENCHMARKS.md, thirty-ninth session), 0 (off) elsewhere. Speed only: the same network."""
+  return (64 if _gpu() else 0) if align == AUTO else align
+
+
+def resolve_conv_in_align(align: int, compute_dtype: str) -> int:
+  """The encoder's input-channel alignment AUTO stands for: 8 on a GPU in bfloat16 (cuDNN's
+  tensor-core convs; H200, with dense_align 64: 116.3 -> 118.1 updates/s at one seed, 171.9 ->
+  176.9 seed-updates/s at 8), 0 elsewhere (float32 not measured; on the CPU it was 2x slower)."""
+  if align != AUTO:
+    return align
+  return 8 if _gpu() and compute_dtype == "bfloat16" else 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,17 +174,19 @@ class AgentConfig:
                                   # the backward loop, not one per step (agents/scan_grads.py;
                                   # speed only: fewer kernels per step, same values to float
                                   # summation order)
-  dense_align: int = 0            # > 1: the MLPs (heads, actor, value) compute at widths rounded
+  dense_align: int = AUTO         # > 1: the MLPs (heads, actor, value) compute at widths rounded
                                   # up to a multiple of this (zero-padded: the same parameters
                                   # and values, to float summation order; networks.PaddedDense).
                                   # Speed only: bf16 rows of 300 are not 16-byte aligned and ran
                                   # ~4x slower per FLOP than 320 on an H200 (bench_matmul.py).
-                                  # hoist_scan_grads hoists these padded layers too
-  conv_in_align: int = 0          # > 1: the seedloop encoder's convs take their input channels
+                                  # hoist_scan_grads hoists these padded layers too. AUTO
+                                  # (-1): resolve_dense_align (64 on a GPU, 0 = off elsewhere)
+  conv_in_align: int = AUTO       # > 1: the seedloop encoder's convs take their input channels
                                   # zero-padded to a multiple of this (the first layer's 3 -> 8
                                   # at 8: cuDNN's bf16 tensor-core kernels; the same params and
                                   # values; conv.SeedLoopConv.in_align). Speed only; no effect on
-                                  # the patch forms
+                                  # the patch forms. AUTO: resolve_conv_in_align (8 on a GPU in
+                                  # bfloat16, 0 elsewhere)
   conv_impl: str = "auto"         # encoder convs and decoder transposed convs: "auto"
                                   # (resolve_conv_impl: on a GPU the encoder's seedloop and the
                                   # decoder's patches, patches elsewhere) |
@@ -213,10 +238,10 @@ class AgentConfig:
                  "scan_unroll"):
       if getattr(self, name) < 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-    if self.dense_align < 0:
-      raise ValueError(f"dense_align must be >= 0 (0 = off), got {self.dense_align}")
-    if self.conv_in_align < 0:
-      raise ValueError(f"conv_in_align must be >= 0 (0 = off), got {self.conv_in_align}")
+    if self.dense_align < AUTO:
+      raise ValueError(f"dense_align must be >= 0 (0 = off) or {AUTO} (auto), got {self.dense_align}")
+    if self.conv_in_align < AUTO:
+      raise ValueError(f"conv_in_align must be >= 0 (0 = off) or {AUTO} (auto), got {self.conv_in_align}")
     if not self.encoder_channels:
       raise ValueError("encoder_channels must name at least one conv layer")
     if not 0.0 <= self.lambda_ <= 1.0 or not 0.0 < self.discount <= 1.0:

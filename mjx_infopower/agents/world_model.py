@@ -54,11 +54,13 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
     raise ValueError(f"action_size must be >= 1, got {action_size}")
   networks.encoder_output_size(obs_shape[:2], cfg.encoder_channels, cfg.encoder_kernel)
   dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
-  mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt, align=cfg.dense_align)
+  mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt,
+             align=config_lib.resolve_dense_align(cfg.dense_align))
   return Nets(
       encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt,
                                conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl),
-                               in_align=cfg.conv_in_align),
+                               in_align=config_lib.resolve_conv_in_align(cfg.conv_in_align,
+                                                                         cfg.compute_dtype)),
       rssm=rssm.RSSM(cfg.deter, cfg.stoch, cfg.rssm_hidden, cfg.min_std, dtype=dt),
       reward=networks.MLP(1, **mlp),
       inverse=(networks.GaussianHead(action_size, min_std=cfg.inverse_min_std, tanh_mean=True,
