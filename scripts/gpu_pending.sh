@@ -148,7 +148,9 @@ case "${1:-1}" in
   # the code before that (.gpu_base/: `git archive` of the commit before, carried) in the same
   # call. Prediction: the new code's one-seed hoisted row 1.5-3% faster than .gpu_base's (about
   # 1.6 us a launch, as the hoist's -782 launches bought -1.22 ms); at 8 seeds within 1%.
-  A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 --unroll 15 --iters 30 --no-flops"
+  # Measured in the thirty-ninth session (H200; BENCHMARKS.md): both alignments are GPU defaults
+  # (AUTO) since, so the rows below name every alignment explicitly.
+  A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 --unroll 15 --iters 30 --no-flops --conv-in-align 0"
   [ -d .gpu_base ] && env PYTHONPATH="$PWD/.gpu_base:$PYTHONPATH" timeout 110 python3 .gpu_base/scripts/bench_agent.py --variants infopower-nwj \
     --dtypes bfloat16 --seeds 0 --unroll 15 --iters 30 --no-flops --hoist 1 --out "$OUT/agent_bf16_u15_h1_base.json"
   timeout 230 $A --hoist 1 --align 0,64 --out "$OUT/agent_bf16_u15_h1_align.json"
