@@ -3,7 +3,7 @@
 # call of at most 10 minutes: `bash scripts/gpu_pending.sh PART` (PART 1 to 3: issue 2's env
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
-# collected at once per iteration; 10 = the padded MLP widths, dense_align, the padded first
+# collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
 # conv, conv_in_align, and the 8-seed hoisted scan gradients) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
@@ -16,6 +16,9 @@ set -u
 source scripts/gpu_prelude.sh
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 exec > >(tee -a "$OUT/pending.log") 2>&1
+# The fastest agent settings measured (one seed 118.1 updates/s, 8 seeds 176.9 seed-updates/s,
+# H200, thirty-ninth session; the alignments are GPU defaults). Learning figures are all float32.
+FAST='agent={"compute_dtype": "bfloat16", "scan_unroll": 15, "hoist_scan_grads": true}'
 B="python3 scripts/bench_env.py --dm-control-steps 0 --warp-steps 0 --distractor natural --render-impl fused --shadows 1"
 # steps shared by several parts (argument: the step's time limit in s)
 # The 7 kernel tests no GPU call has finished (conftest defaults to cpu), each group under its own
@@ -72,22 +75,22 @@ case "${1:-1}" in
 4)
   # Issue 4's throughput (1M env steps <= 30 min for one seed, <= 90 min for 8): the training
   # program's collection and updates timed apart and projected, with the fastest agent settings
-  # known (bf16 + scan unroll 5). One seed alone: the thirtieth session's call with seeds 1 and 8
+  # known ($FAST). One seed alone: the thirtieth session's call with seeds 1 and 8
   # under a 290 s limit returned nothing (bench_train now prints each phase as it ends).
-  # Prediction (H100): updates 100 x 12.4 ms = 1.2 s, collection 500 agent steps x 11.5 ms = 5.8 s
-  # (walker's physics latency, the thirtieth session's B=4 row), so ~7 s per iteration and ~115 min
-  # per 1M env steps: the 30 min target missed, collection ~80% of the time.
+  # Prediction (H200): updates 100 x 8.5 ms = 0.85 s, collection 500 agent steps x 12 ms = 6 s
+  # (walker's physics latency, the thirty-sixth session's B=1 row), so ~7 s per iteration and
+  # ~115 min per 1M env steps: the 30 min target missed, collection ~85% of the time.
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
-    --distractor natural --repeats 2 --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' \
-    --out "$OUT/train_bf16_u5_s1.json"
+    --distractor natural --repeats 2 --set "$FAST" \
+    --out "$OUT/train_fast_s1.json"
   ;;
 5)
-  # 4 at 8 seeds. Prediction (H100): updates 100 x ~65 ms = 6.5 s (H200: 57.5 ms), collection ~6 s
-  # (B=8 is as latency-bound as B=4), ~12.5 s per iteration, ~210 min per 1M for the 8 seeds
-  # together: the 90 min target missed.
+  # 4 at 8 seeds. Prediction (H200): updates 100 x 45 ms = 4.5 s, collection ~6 s (B=8 is as
+  # latency-bound as B=4), ~10.5 s per iteration, ~175 min per 1M for the 8 seeds together: the
+  # 90 min target missed (9 is the K = 16 schedule).
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
-    --distractor natural --repeats 2 --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' \
-    --out "$OUT/train_bf16_u5_s8.json"
+    --distractor natural --repeats 2 --set "$FAST" \
+    --out "$OUT/train_fast_s8.json"
   ;;
 6)
   # The one-seed update (issue 3's 100 updates/s target: 83.7 at best, bf16 + unroll 15, H100).
@@ -122,14 +125,24 @@ case "${1:-1}" in
   # 4 with K = 16 walker episodes collected in parallel per iteration and 16x the updates, so the
   # paper's ratio (100 updates per 1,000 env steps) holds but the policy changes every 16 episodes
   # instead of every one. At one seed the collection is latency-bound (B=4 runs at B=1's 11.5 ms
-  # per agent step), so K episodes cost about one. Prediction (H100): updates 1,600 x 12.4 ms =
-  # 19.8 s, collection ~6 s, ~26 s per 16,000 env steps, ~27 min per 1M: the 30 min target met at
-  # one seed, update-bound (1M env steps = 100k updates = 20.7 min at 12.4 ms).
+  # per agent step), so K episodes cost about one. Prediction (H200, $FAST: 8.5 ms per update):
+  # updates 1,600 x 8.5 ms = 13.6 s, collection ~6.5 s, ~20 s per 16,000 env steps, ~21 min per
+  # 1M (H100 ~25): the 30 min target met at one seed, update-bound.
   # Learning: on the CPU state-image check 4 episodes per iteration (4x the updates) scored 225
   # against the default's 189 (5 seeds, thirtieth session), so the schedule is not ruled out.
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
-    --set 'agent={"compute_dtype": "bfloat16", "scan_unroll": 5}' --out "$OUT/train_bf16_u5_s1_k16.json"
+    --set "$FAST" --out "$OUT/train_fast_s1_k16.json"
+  ;;
+9)
+  # 8 at 8 seeds: issue 4's 8-seed target (<= 90 min per 1M env steps each). Prediction (H200,
+  # the thirty-ninth session's 45.2 ms per 8-seed update): updates 1,600 x 45 ms = 72 s,
+  # collection 500 agent steps x ~15 ms = 7.5 s (B = 128, latency-bound like B = 64's 13.0 ms),
+  # ~80 s per 16,000 env steps a seed, so 62.5 iterations = 75-95 min per 1M: the target met or
+  # missed narrowly; updates ~90% of the time. (H100: ~1.2x the update time.)
+  timeout 580 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
+    --distractor natural --repeats 1 --set envs_per_seed=16 --set updates_per_iter=1600 \
+    --set "$FAST" --out "$OUT/train_fast_s8_k16.json"
   ;;
 10)
   # After the thirty-seventh session's call (H200): the hoisted scan gradients took one seed's bf16 update
