@@ -323,11 +323,28 @@ def test_options_a_variant_ignores_warn():
     agents.VARIANTS["dreamer"].replace(critic_baseline_layers=2)
   with pytest.warns(UserWarning, match=r"negative_window=3 has no effect.*'none'"):
     agents.VARIANTS["inverse-only"].replace(negative_window=3)
+  with pytest.warns(UserWarning, match=r"nwj_shift=1.0 has no effect.*'nce'"):
+    agents.VARIANTS["infopower-nce"].replace(nwj_shift=1.0)
   with warnings.catch_warnings():
     warnings.simplefilter("error")   # the variants that use them stay silent
-    agents.VARIANTS["infopower-nwj"].replace(critic_baseline_layers=2, negative_window=3)
+    agents.VARIANTS["infopower-nwj"].replace(critic_baseline_layers=2, negative_window=3, nwj_shift=1.0)
     agents.VARIANTS["infopower-nce"].replace(negative_window=3)
     agents.VARIANTS["c-dreamer"].replace(negative_window=3)
+
+
+def test_nwj_shift_reaches_the_bound(monkeypatch):
+  """The model loss hands NWJ the critic's scores + nwj_shift: with the bound replaced by the mean
+  of its input, the shifted run's loss/nwj is the plain one's + 1 (same params, batch, key)."""
+  monkeypatch.setattr(world_model.bounds, "nwj", lambda scores, exclude=None: jnp.mean(scores))
+  batch = make_batch()
+  out = []
+  for shift in (0.0, 1.0):
+    agent = agents.make("infopower-nwj", OBS, A, nwj_shift=shift, **agents.DEBUG_OVERRIDES)
+    ts = agent.init(jax.random.PRNGKey(0))
+    _, (_, m, _) = jax.jit(functools.partial(world_model.model_loss, agent.nets, agent.config))(
+        ts.params["model"], ts.params["actor"], batch, ts.lam, ts.c0, jax.random.PRNGKey(3))
+    out.append(float(m["loss/nwj"]))
+  assert out[1] - out[0] == pytest.approx(1.0, abs=1e-5), out
 
 
 def test_variants_match_the_paper_defaults():

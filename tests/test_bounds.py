@@ -252,6 +252,24 @@ def test_critic_baseline_shifts_rows_only():
   assert abs(float(bounds.nwj(s_based)) - float(bounds.nwj(s_plain))) > 1e-4
 
 
+def test_nwj_shift_removes_the_level_gradient_at_initialisation():
+  """AgentConfig.nwj_shift = 1: NWJ of S + 1 = 1 + mean_i S_ii - mean_{i != j} e^{S_ij} (nwj's
+  formula with e^{-1} e^{S + 1} = e^S). At S = 0 (an untrained critic) it is 0, the unshifted
+  one -1/e; along a common level c (S + c) the shifted gradient is 1 - e^0 = 0 there, the
+  unshifted one 1 - e^{-1} = 0.632: most of the raw critic's first gradient goes to its level."""
+  n = 5
+  s = jax.random.normal(jax.random.PRNGKey(0), (n, n))
+  e = np.exp(np.asarray(s, np.float64))
+  by_hand = 1 + np.trace(np.asarray(s)) / n - (e.sum() - np.trace(e)) / (n * (n - 1))
+  assert float(bounds.nwj(s + 1.0)) == pytest.approx(by_hand, rel=1e-5)
+  zero = jnp.zeros((4, 4))
+  assert float(bounds.nwj(zero + 1.0)) == pytest.approx(0.0, abs=1e-6)
+  assert float(bounds.nwj(zero)) == pytest.approx(-1 / E, abs=1e-6)
+  level_grad = lambda shift: float(jax.grad(lambda c: bounds.nwj(zero + c + shift))(0.0))
+  assert level_grad(1.0) == pytest.approx(0.0, abs=1e-6)
+  assert level_grad(0.0) == pytest.approx(1 - 1 / E, abs=1e-6)
+
+
 def test_negative_window_drops_same_sequence_neighbours():
   """B = 2 sequences of T = 2 (rows 0, 1 | 2, 3), window 1: each row's only negatives are the
   other sequence's two frames. S = 2 I, so the negatives all score 0:

@@ -107,6 +107,11 @@ class AgentConfig:
   critic_dim: int = 200     # bilinear critic: z_hat^T W z with W critic_dim x critic_dim
   critic_baseline_layers: int = 0   # > 0: + b(z), an MLP of the latent (networks.BilinearCritic);
                                     # 0 = the paper's bilinear critic
+  nwj_shift: float = 0.0    # a constant added to the critic's scores inside NWJ: f = 1 + g makes
+                            # the bound 1 + E_p[g] - E_q[e^g], whose optimal g is log p(o|z)/p(o)
+                            # with no level to learn (the raw critic must first climb to NWJ's
+                            # 1 + log ratio; bounds.nwj). Still a lower bound for any critic.
+                            # 0 = the paper's NWJ as written; ignored by the other bounds
   negative_window: int = 0  # > 0: frames of the positive's own sequence within this many steps
                             # are not negatives (bounds.same_sequence_window); 0 = the paper's
                             # every other observation of the B x T batch
@@ -219,6 +224,9 @@ class AgentConfig:
              if self.obs_bound == "nce" else "this variant has no critic")
       warnings.warn(f"critic_baseline_layers={self.critic_baseline_layers} has no effect with "
                     f"obs_bound={self.obs_bound!r}: {why}", stacklevel=3)
+    if self.nwj_shift and self.obs_bound != "nwj":
+      warnings.warn(f"nwj_shift={self.nwj_shift} has no effect with obs_bound={self.obs_bound!r}",
+                    stacklevel=3)
     if self.negative_window and self.obs_bound not in CONTRASTIVE_BOUNDS:
       warnings.warn(f"negative_window={self.negative_window} has no effect with "
                     f"obs_bound={self.obs_bound!r}: it has no contrastive negatives", stacklevel=3)

@@ -165,7 +165,7 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
                                  embed.reshape(B * T, -1))
       exclude = (bounds.same_sequence_window(B, T, cfg.negative_window)
                  if cfg.negative_window else None)
-      i_step = (bounds.nwj(scores, exclude=exclude) if cfg.obs_bound == "nwj"
+      i_step = (bounds.nwj(scores + cfg.nwj_shift, exclude=exclude) if cfg.obs_bound == "nwj"
                 else bounds.infonce(scores, exclude=exclude))
   elif cfg.obs_bound == "ba":
     with jax.named_scope("decoder"):
