@@ -314,6 +314,8 @@ def test_bad_inputs_raise_clear_errors():
     agents.make("infopower-nwj", (16, 16, 3), A)   # paper's 4-conv encoder needs >= 46 px
   with pytest.raises(ValueError, match="obs_bound"):
     agents.AgentConfig(obs_bound="mine")
+  with pytest.raises(ValueError, match="nwj_shift must be finite"):
+    agents.AgentConfig(nwj_shift=float("nan"))
 
 
 def test_options_a_variant_ignores_warn():

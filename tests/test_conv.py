@@ -216,6 +216,8 @@ def test_auto_conv_impl_is_seedloop_on_gpu_only(monkeypatch):
   from mjx_infopower.agents import world_model  # pylint: disable=g-import-not-at-top
   nets = world_model.build(agents_config.load("dreamer"), (64, 64, 3), 2)   # as a GPU builds it
   assert (nets.encoder.conv_impl, nets.decoder.conv_impl) == ("seedloop", "patches")
+  with pytest.raises(ValueError, match="conv_impl"):
+    agents_config.AgentConfig(conv_impl="cudnn")
 
 
 def test_auto_alignments_are_on_gpu_only(monkeypatch):
@@ -240,5 +242,3 @@ def test_auto_alignments_are_on_gpu_only(monkeypatch):
   nets = world_model.build(cfg.replace(compute_dtype="bfloat16"), (64, 64, 3), 2)   # as a GPU builds it
   assert all(m.align == 64 for m in (nets.reward, nets.inverse, nets.actor, nets.value))
   assert nets.encoder.in_align == 8 and nets.encoder.conv_impl == "seedloop"
-  with pytest.raises(ValueError, match="conv_impl"):
-    agents_config.AgentConfig(conv_impl="cudnn")

@@ -39,6 +39,7 @@ terms, as Dreamer's ELBO and CVRL's contrastive objective do.
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 import warnings
 from typing import Optional
@@ -224,6 +225,8 @@ class AgentConfig:
              if self.obs_bound == "nce" else "this variant has no critic")
       warnings.warn(f"critic_baseline_layers={self.critic_baseline_layers} has no effect with "
                     f"obs_bound={self.obs_bound!r}: {why}", stacklevel=3)
+    if not math.isfinite(self.nwj_shift):
+      raise ValueError(f"nwj_shift must be finite, got {self.nwj_shift}")
     if self.nwj_shift and self.obs_bound != "nwj":
       warnings.warn(f"nwj_shift={self.nwj_shift} has no effect with obs_bound={self.obs_bound!r}",
                     stacklevel=3)
