@@ -130,6 +130,9 @@ case "${1:-1}" in
   # 1M (H100 ~25): the 30 min target met at one seed, update-bound.
   # Learning: on the CPU state-image check 4 episodes per iteration (4x the updates) scored 225
   # against the default's 189 (5 seeds, thirtieth session), so the schedule is not ruled out.
+  # Measured (H200, forty-first session, --repeats 1 under a 370 s limit): updates 15.05 s,
+  # collection 6.25 s (22.1 min per 1M without evaluation); the call ended while the eval program
+  # compiled, so its time (predicted 5-7 s per one-episode evaluation) is what this part still owes.
   timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
     --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
     --set "$FAST" --out "$OUT/train_fast_s1_k16.json"
