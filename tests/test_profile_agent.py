@@ -41,3 +41,21 @@ def test_hlo_kernels_multiplies_each_loop_body_by_its_trip_counts():
 def test_hlo_kernels_names_text_without_an_entry_computation():
   with pytest.raises(ValueError, match="ENTRY"):
     profile_agent.hlo_kernels("HloModule m\n")
+
+
+def test_update_flops_counts_every_scan_step_and_every_seed():
+  """scripts/flops_update.py: XLA's cost analysis counts a loop body once, so the script lowers
+  every scan unrolled; each imagined step then adds the same FLOPs, more than the count of a
+  rolled scan (its body counted once) adds, and two vmapped seeds cost twice one."""
+  from mjx_infopower.agents import config as agents_config
+  flops_update = script_module.load("flops_update")
+  tiny = dict(agents_config.DEBUG_OVERRIDES, horizon=5)
+
+  def flops(seeds=0, **kw):
+    return flops_update.update_flops("infopower-nwj", seeds, batch=4, length=8, **{**tiny, **kw})
+
+  f5, f10, f15 = (flops(horizon=h) for h in (5, 10, 15))
+  assert abs((f15 - f10) - (f10 - f5)) < 0.02 * (f10 - f5), (f5, f10, f15)
+  rolled5, rolled10 = (flops(horizon=h, scan_unroll=1) for h in (5, 10))
+  assert f10 - f5 > 1.5 * (rolled10 - rolled5), (f5, f10, rolled5, rolled10)
+  assert abs(flops(seeds=2) - 2 * f5) < 0.005 * f5
