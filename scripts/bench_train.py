@@ -52,7 +52,12 @@ def _time(fn, state, repeats, name, returns_state=True):
   return state, float(np.median(t)), first
 
 
-def bench(cfg, repeats, with_eval: bool = True):
+def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
+  """The row of `cfg`: each phase timed apart, projected to the whole run and to 1M env steps.
+  `on_partial(row)`, if given, gets the row without the evaluation once updates and collection
+  are timed (`complete` False, the projection without evaluations): the eval program compiles
+  last, and a call cut by its limit then still keeps the two main phases (the forty-first
+  session's one-seed H200 call ended in that compile with nothing written)."""
   env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
   agent = program.make_agent(cfg, env)
   # the programs as `mjx-infopower train` builds them: the distractor videos an input, not a constant
@@ -66,13 +71,22 @@ def bench(cfg, repeats, with_eval: bool = True):
   print(f"seeds {cfg.seeds}, {cfg.task} {cfg.variant} {cfg.distractor}:", flush=True)
   state, t_upd, first_upd = _time(jit("updates", donate=True), state, repeats, "updates")
   state, t_col, first_col = _time(jit("collect", donate=True), state, repeats, "collect")
-  _, t_eval, first_eval = (_time(jit("eval"), state, repeats, "eval", returns_state=False)
-                           if with_eval else (None, 0.0, 0.0))
+  row = lambda t_eval, first_eval, evaluated: _row(cfg, env, mesh, t_upd, t_col, t_eval,
+                                                   first_upd, first_col, first_eval, evaluated)
+  if with_eval and on_partial is not None:
+    on_partial(row(0.0, 0.0, False))
+  if not with_eval:
+    return row(0.0, 0.0, False)
+  _, t_eval, first_eval = _time(jit("eval"), state, repeats, "eval", returns_state=False)
+  return row(t_eval, first_eval, True)
+
+
+def _row(cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval, evaluated):
   L = env.episode_length
   env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
   iters = cfg.num_iterations(L)
   period = cfg.eval_period(L)
-  evals = (1 + iters // period + (1 if iters % period else 0)) if with_eval else 0  # as loop.py
+  evals = (1 + iters // period + (1 if iters % period else 0)) if evaluated else 0  # as loop.py
   # projection for the full run: prefill is collection at random actions (~ the same cost as
   # collect, a slight over-estimate), plus the evaluations (at 0, every eval_every env steps, end)
   total_s = iters * (t_upd + t_col) + cfg.prefill_rounds() * t_col + evals * t_eval
@@ -86,7 +100,7 @@ def bench(cfg, repeats, with_eval: bool = True):
       "updates_per_s_per_seed": cfg.updates_per_iter / t_upd,
       "updates_per_s_total": cfg.updates_per_iter * cfg.seeds / t_upd,
       "collect_fraction": t_col / (t_col + t_upd),
-      "eval_s_per_call": t_eval, "evals": evals,
+      "eval_s_per_call": t_eval, "evals": evals, "evaluated": evaluated,
       "first_call_s": {"updates": first_upd, "collect": first_col, "eval": first_eval},
       "eval_fraction": evals * t_eval / total_s,
       "env_steps": cfg.env_steps, "iterations": iters,
@@ -116,14 +130,23 @@ def main(argv=None):
                             ("distractor", args.distractor)) if v is not None}
   over.update(cli.parse_overrides(args.set))
   rows = []
+
+  def write(extra=()):   # after every seed count and phase: a run cut by a time limit keeps them
+    with open(args.out, "w") as f:
+      json.dump({"device": str(jax.devices()[0]), "results": rows + list(extra)}, f, indent=1)
+
+  def partial(r):
+    print(f"seeds {r['seeds']}: without evaluation {r['projected_minutes_for_1M_env_steps']:.1f} min "
+          "per 1M env steps (the eval program next)", flush=True)
+    write([r])
+
   for n in args.seeds:
     cfg = config_lib.load(args.preset, **{**over, "seeds": n})
-    rows.append(bench(cfg, args.repeats, with_eval=not args.no_eval))
+    rows.append(bench(cfg, args.repeats, with_eval=not args.no_eval, on_partial=partial))
     r = rows[-1]
     print(f"seeds {n}: collect {r['collect_s_per_iteration']:.3f}s/it, updates {r['updates_s_per_iteration']:.3f}s/it, "
           f"eval {r['eval_s_per_call']:.3f}s x {r['evals']}", flush=True)
-    with open(args.out, "w") as f:   # after every seed count: a run cut by a time limit keeps them
-      json.dump({"device": str(jax.devices()[0]), "results": rows}, f, indent=1)
+    write()
   hdr = ("seeds", "dev", "env st/s/seed", "env st/s total", "upd/s/seed", "upd/s total", "collect %",
          "eval %", "min per 1M (proj.)", "paper min/seed/1M")
   print("| " + " | ".join(hdr) + " |\n|" + "---|" * len(hdr))

@@ -1,0 +1,48 @@
+"""scripts/bench_train.py on the fake env/agent: the row's projection, and a call cut while the
+eval program compiles still leaves the updates' and collection's timings in the JSON."""
+import json
+
+import pytest
+
+from tests import script_module
+from tests.test_train_fakes import FakeAgent, FakeEnv
+
+bench_train = script_module.load("bench_train")
+ARGS = ["--seeds", "1", "--repeats", "1", "--set", "image_size=8", "--set", "episode_steps=0",
+        "--set", "env_steps=60", "--set", "prefill_episodes=2", "--set", "updates_per_iter=3",
+        "--set", "batch_size=2", "--set", "seq_len=4", "--set", "eval_every=12",
+        "--set", "sim_points=5", "--preset", "debug"]
+
+
+@pytest.fixture
+def fakes(monkeypatch):
+  monkeypatch.setattr(bench_train.program, "make_env", lambda cfg, split: FakeEnv())
+  monkeypatch.setattr(bench_train.program, "make_agent", lambda cfg, env: FakeAgent())
+
+
+def test_row_projects_every_phase(fakes, tmp_path):
+  out = tmp_path / "r.json"
+  bench_train.main(ARGS + ["--out", str(out)])
+  (row,) = json.loads(out.read_text())["results"]
+  assert row["evaluated"] and row["evals"] > 0 and row["eval_s_per_call"] > 0
+  expect = (row["iterations"] * (row["updates_s_per_iteration"] + row["collect_s_per_iteration"])
+            + 2 * row["collect_s_per_iteration"] + row["evals"] * row["eval_s_per_call"]) / 60
+  assert row["projected_minutes"] == pytest.approx(expect)   # 2 prefill rounds of one episode
+
+
+def test_a_call_cut_in_the_eval_phase_keeps_the_other_phases(fakes, tmp_path, monkeypatch):
+  out = tmp_path / "r.json"
+  timed = bench_train._time
+
+  def cut_at_eval(fn, state, repeats, name, returns_state=True):
+    if name == "eval":
+      raise KeyboardInterrupt("the call's time limit")
+    return timed(fn, state, repeats, name, returns_state)
+
+  monkeypatch.setattr(bench_train, "_time", cut_at_eval)
+  with pytest.raises(KeyboardInterrupt):
+    bench_train.main(ARGS + ["--out", str(out)])
+  (row,) = json.loads(out.read_text())["results"]
+  assert not row["evaluated"] and row["evals"] == 0
+  assert row["updates_s_per_iteration"] > 0 and row["collect_s_per_iteration"] > 0
+  assert row["projected_minutes_for_1M_env_steps"] > 0
