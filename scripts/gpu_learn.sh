@@ -12,7 +12,8 @@
 # EVAL_EPISODES (episodes per seed per evaluation, 5 by default: one episode, Dreamer's and the
 # config's default, swung seed 0 from 100 to 11 to 174 across three evaluations; the episodes run
 # in parallel, nearly free on a GPU), EXTRA (more train flags), EXPORT (1: the finished runs'
-# policies too, see below).
+# policies too, see below), STOP (RUNs whose runners to stop first, see stop_runner), POLL (seconds
+# between the watch loop's checks, 15).
 set -u
 budget=$1; shift
 [ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, dm_control
@@ -33,6 +34,26 @@ run_finished() { python3 -c "import json,sys; sys.exit(not json.load(open(sys.ar
 # each runner script too)
 run_name() { local t v d a; IFS=: read t v d a <<< "$1"; echo "$t-$v-$d${a:+-$(echo "$a" | tr -d '=' | tr ',' '-')}"; }
 run_agent_flags() { local t v d a kv; IFS=: read t v d a <<< "$1"; for kv in ${a//,/ }; do echo -n " --agent $kv"; done; }
+
+# stop_runner NAME: SIGTERM to the runner's process group (the runner and its train process: the
+# run checkpoints and writes its summary, so a later call resumes it), then wait up to 120 s.
+# STOP="RUN ..." does it before anything starts, e.g. to give the GPU to the other runs of a
+# PARALLEL call (the forty-first session stopped one by hand; its `pkill -f` matched its own
+# shell and ended the call). Without PARALLEL every RUN shares the runner "all".
+stop_runner() {   # waits for the whole group: the train process outlives the runner's shell
+  local f=/tmp/learn_runner_$1.pid i g
+  pid_alive "$f" || return 0
+  g=$(cat "$f")
+  kill -TERM -- "-$g" 2>/dev/null || kill -TERM "$g"
+  for i in $(seq 120); do
+    kill -0 -- "-$g" 2>/dev/null || pid_alive "$f" || { echo "stopped runner $1"; return 0; }
+    sleep 1
+  done
+  echo "runner $1 still alive after 120 s"
+}
+for r in ${STOP:-}; do
+  if [ -n "$PARALLEL" ]; then stop_runner "$(run_name "$r")"; else stop_runner all; fi
+done
 
 start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing its RUNs in order
   local name=$1; shift
@@ -63,7 +84,7 @@ else
   start_runner all "$@"
 fi
 t0=$SECONDS
-while (( SECONDS - t0 < budget )) && any_runner_alive; do sleep 15; done
+while (( SECONDS - t0 < budget )) && any_runner_alive; do sleep "${POLL:-15}"; done
 for r in "$@"; do
   n=$(run_name "$r")
   [ -f runs/learn/$n/metrics.jsonl ] && cp runs/learn/$n/metrics.jsonl "$OUT/$n.metrics.jsonl"

@@ -1,0 +1,65 @@
+"""scripts/gpu_learn.sh on the CPU, with a stub `python3` in place of the training CLI: runners
+start detached, and STOP ends one run's runner (its train process gets SIGTERM, as a run that then
+checkpoints and writes its summary) while the other keeps running."""
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+SCRIPT = pathlib.Path(__file__).parents[1] / "scripts" / "gpu_learn.sh"
+STUB = """#!/usr/bin/env bash
+# the training CLI: runs until SIGTERM, then writes an unfinished summary; anything else is Python
+if [ "$1" = "-m" ] && [ "$2" = "mjx_infopower.cli" ]; then
+  while [ $# -gt 0 ]; do [ "$1" = "--logdir" ] && d=$2; shift; done
+  mkdir -p "$d"
+  trap 'echo "{\\"finished\\": false}" > "$d/summary.json"; exit 0' TERM
+  sleep 300 & wait
+  exit 0
+fi
+exec PYTHON "$@"
+"""
+RUNS = ("stubtask:a:none", "stubtask:b:none")
+
+
+def _call(cwd, env, budget, *runs, stop=""):
+  env = dict(env, STOP=stop)
+  out = subprocess.run(["bash", str(SCRIPT), str(budget), *runs], cwd=cwd, env=env,
+                       capture_output=True, text=True, timeout=180)
+  assert out.returncode == 0, out.stderr
+  return out.stdout
+
+
+def _alive(name):
+  try:
+    pid = int(pathlib.Path(f"/tmp/learn_runner_{name}.pid").read_text())
+    os.kill(pid, 0)
+    return True
+  except (OSError, ValueError):
+    return False
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="setsid and process groups")
+def test_stop_ends_one_runner_and_leaves_the_other(tmp_path):
+  bindir = tmp_path / "bin"
+  bindir.mkdir()
+  (bindir / "python3").write_text(STUB.replace("PYTHON", sys.executable))
+  (bindir / "python3").chmod(0o755)
+  env = dict(os.environ, PATH=f"{bindir}:{os.environ['PATH']}", NO_PRELUDE="1", PARALLEL="1",
+             POLL="1", OUT=str(tmp_path / "out"))
+  try:
+    out = _call(tmp_path, env, 2, *RUNS)
+    assert "started runner stubtask-a-none" in out and "started runner stubtask-b-none" in out, out
+    assert "runners still running" in out, out
+    assert _alive("stubtask-a-none") and _alive("stubtask-b-none")
+    out = _call(tmp_path, env, 0, RUNS[1], stop=RUNS[0])
+    assert "stopped runner stubtask-a-none" in out, out
+    assert not _alive("stubtask-a-none") and _alive("stubtask-b-none")
+    # the train process had the signal, so the run wrote its summary (resumable, not finished)
+    summary = tmp_path / "runs" / "learn" / "stubtask-a-none" / "summary.json"
+    assert json.loads(summary.read_text()) == {"finished": False}
+  finally:
+    _call(tmp_path, env, 0, stop=" ".join(RUNS))
+  assert not _alive("stubtask-a-none") and not _alive("stubtask-b-none")
