@@ -55,7 +55,7 @@ def _time(fn, state, repeats, name, returns_state=True):
 def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
   """The row of `cfg`: each phase timed apart, projected to the whole run and to 1M env steps.
   `on_partial(row)`, if given, gets the row without the evaluation once updates and collection
-  are timed (`complete` False, the projection without evaluations): the eval program compiles
+  are timed (`evaluated` False, the projection without evaluations): the eval program compiles
   last, and a call cut by its limit then still keeps the two main phases (the forty-first
   session's one-seed H200 call ended in that compile with nothing written)."""
   env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
