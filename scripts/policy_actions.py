@@ -24,7 +24,6 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower.train import eval_cli, program, rollout, sharding  # noqa: E402
-from mjx_infopower.train import config as config_lib  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,7 +38,7 @@ def main(argv=None) -> int:
   outputs.check_new(p, args, args.out)
 
   path, meta = eval_cli.checkpoint_path(args.logdir, args.checkpoint)
-  cfg = config_lib.TrainConfig.from_saved(meta["config"]).check()
+  cfg = eval_cli.run_config(path, meta)
   if not 0 <= args.seed_index < cfg.seeds:
     p.error(f"--seed-index {args.seed_index} is out of range: the run has {cfg.seeds} seed(s)")
   env = program.make_env(cfg, "train")

@@ -106,10 +106,9 @@ def probe_policy(logdir: str, which: str, task: str, data, env, test_mask, ks=()
   """One row per seed of the run (or export) at `logdir`: its checkpoint `which`'s parameters
   probed on `data`, nothing trained. The run's own config builds the agent; a run of another task
   or image size is refused."""
-  from mjx_infopower.train import config as config_lib
   from mjx_infopower.train import eval_cli, program, sharding
   path, meta = eval_cli.checkpoint_path(logdir, which)
-  cfg = config_lib.TrainConfig.from_saved(meta["config"]).check()
+  cfg = eval_cli.run_config(path, meta)
   if cfg.task != task:
     raise ValueError(f"{logdir} is a run of {cfg.task!r}; the probe's frames are {task!r} (--task)")
   if tuple(data["obs"].shape[2:4]) != (cfg.image_size, cfg.image_size):

@@ -1,7 +1,5 @@
 """scripts/probe_repr.py --policy: a run's exported parameters, probed on fresh frames, give each
 seed's readout of exactly those parameters; a run of another task is refused."""
-import json
-
 import jax
 import numpy as np
 import pytest
@@ -19,7 +17,7 @@ def test_policy_probe_reads_each_seed_of_an_export(tmp_path):
   agent = program.make_agent(cfg, env)
   keys = jax.random.split(jax.random.PRNGKey(3), 2)
   params = jax.vmap(agent.init)(keys).params
-  export.write(str(tmp_path), {"config": json.loads(cfg.to_json()), "iteration": 3,
+  export.write(str(tmp_path), {"config": cfg.json_dict(), "iteration": 3,
                                "env_steps": 120}, params, keys)
   mask = np.random.default_rng(0).random(3 * 21) < 0.2
   rows = probe_repr.probe_policy(str(tmp_path), "latest", TASK, data, env, mask, (2,))

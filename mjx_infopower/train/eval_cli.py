@@ -71,6 +71,15 @@ def checkpoint_path(logdir: str, which: str) -> tuple[str, dict]:
   return checkpoint.find(logdir, it)
 
 
+def run_config(path: str, meta: dict) -> config_lib.TrainConfig:
+  """The run's config from the meta of the checkpoint or export at `path` (checkpoint_path's),
+  checked; CheckpointError naming `path` when it is unusable."""
+  try:
+    return config_lib.TrainConfig.from_saved(meta["config"]).check()
+  except (KeyError, TypeError, ValueError) as e:
+    raise checkpoint.CheckpointError(f"checkpoint {path} has an unusable config: {e}") from e
+
+
 def eval_config(cfg: config_lib.TrainConfig, args) -> config_lib.TrainConfig:
   """The run's config with the evaluation overrides (checked like any config)."""
   over = {}
@@ -160,10 +169,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   env_factory = env_factory or program.make_env
   agent_factory = agent_factory or program.make_agent
   path, meta = checkpoint_path(args.logdir, args.checkpoint)
-  try:
-    cfg = config_lib.TrainConfig.from_saved(meta["config"]).check()
-  except (KeyError, TypeError, ValueError) as e:
-    raise checkpoint.CheckpointError(f"checkpoint {path} has an unusable config: {e}") from e
+  cfg = run_config(path, meta)
   ecfg = eval_config(cfg, args)
 
   env = env_factory(cfg, "train")

@@ -127,7 +127,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args, env_factory=None, agent_factory=None) -> list[str]:
   from mjx_infopower import outputs
-  from mjx_infopower.train import config as config_lib
   from mjx_infopower.train import eval_cli
   from mjx_infopower.train import program
   from mjx_infopower.train import sharding
@@ -135,7 +134,7 @@ def run(args, env_factory=None, agent_factory=None) -> list[str]:
   path, meta = eval_cli.checkpoint_path(args.logdir, args.checkpoint)
   if is_export(path):
     raise ValueError(f"{args.logdir} is an export already; export a run directory")
-  cfg = config_lib.TrainConfig.from_saved(meta["config"]).check()
+  cfg = eval_cli.run_config(path, meta)
   env = (env_factory or program.make_env)(cfg, "train")
   eval_env = (env_factory or program.make_env)(cfg, "test")
   agent = (agent_factory or program.make_agent)(cfg, env)
