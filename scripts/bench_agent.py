@@ -61,17 +61,19 @@ def make_runner(agent, seeds, inner):
   return jax.jit(run, donate_argnums=0), jax.jit(agent.init)
 
 
-def update_flops(variant, args, overrides) -> float:
-  """FLOPs of one seed's update by XLA's cost analysis of the lowered (unoptimised) program, with
-  the time and imagination scans fully unrolled (the analysis counts a loop body once, whatever
-  its trip count). Lowering only: nothing is compiled or run."""
+def update_flops(variant, args, overrides, seeds: int = 0) -> float:
+  """FLOPs of one seed's update (of `seeds` vmapped seeds' when > 0) by XLA's cost analysis of the
+  lowered (unoptimised) program, with the time and imagination scans fully unrolled (the analysis
+  counts a loop body once, whatever its trip count). Lowering only: nothing is compiled or run."""
   unrolled = max(args.length, args.horizon)
   agent = agents.make(variant, (args.image, args.image, 3), args.action_size, horizon=args.horizon,
                       **dict(overrides, scan_unroll=unrolled))
-  ts = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
-  batch = jax.eval_shape(lambda: random_batch(jax.random.PRNGKey(1), 0, args.batch, args.length,
+  vm = jax.vmap if seeds else (lambda f: f)
+  keys = jax.random.split(jax.random.PRNGKey(0), seeds) if seeds else jax.random.PRNGKey(0)
+  ts = jax.eval_shape(vm(agent.init), keys)
+  batch = jax.eval_shape(lambda: random_batch(jax.random.PRNGKey(1), seeds, args.batch, args.length,
                                               args.image, args.action_size))
-  cost = jax.jit(agent.update).lower(ts, batch, jax.random.PRNGKey(2)).cost_analysis()
+  cost = jax.jit(vm(agent.update)).lower(ts, batch, keys).cost_analysis()
   cost = cost[0] if isinstance(cost, (list, tuple)) else cost
   return float((cost or {}).get("flops", float("nan")))   # None on some backends (jax 0.11 CUDA)
 

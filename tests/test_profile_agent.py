@@ -44,18 +44,30 @@ def test_hlo_kernels_names_text_without_an_entry_computation():
 
 
 def test_update_flops_counts_every_scan_step_and_every_seed():
-  """scripts/flops_update.py: XLA's cost analysis counts a loop body once, so the script lowers
-  every scan unrolled; each imagined step then adds the same FLOPs, more than the count of a
-  rolled scan (its body counted once) adds, and two vmapped seeds cost twice one."""
+  """scripts/bench_agent.py's update_flops: XLA's cost analysis counts a loop body once, so it
+  lowers every scan unrolled; each imagined step then adds the same FLOPs, more than the count of
+  a rolled scan (its body counted once) adds, and two vmapped seeds cost twice one."""
+  import argparse
+  from mjx_infopower import agents
   from mjx_infopower.agents import config as agents_config
-  flops_update = script_module.load("flops_update")
-  tiny = dict(agents_config.DEBUG_OVERRIDES, horizon=5)
+  bench_agent = script_module.load("bench_agent")
+  tiny = {k: v for k, v in agents_config.DEBUG_OVERRIDES.items() if k != "horizon"}
+  shape = lambda h: argparse.Namespace(batch=4, length=8, horizon=h, image=64, action_size=6)
 
-  def flops(seeds=0, **kw):
-    return flops_update.update_flops("infopower-nwj", seeds, batch=4, length=8, **{**tiny, **kw})
+  def flops(horizon=5, seeds=0):
+    return bench_agent.update_flops("infopower-nwj", shape(horizon), tiny, seeds=seeds)
 
-  f5, f10, f15 = (flops(horizon=h) for h in (5, 10, 15))
+  def rolled(horizon):   # the same update with its scans left rolled (scan_unroll=1)
+    a = shape(horizon)
+    agent = agents.make("infopower-nwj", (64, 64, 3), 6, horizon=horizon, scan_unroll=1, **tiny)
+    ts = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
+    batch = jax.eval_shape(lambda: bench_agent.random_batch(jax.random.PRNGKey(1), 0, a.batch,
+                                                            a.length, 64, 6))
+    cost = jax.jit(agent.update).lower(ts, batch, jax.random.PRNGKey(2)).cost_analysis()
+    return float((cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"])
+
+  f5, f10, f15 = (flops(h) for h in (5, 10, 15))
   assert abs((f15 - f10) - (f10 - f5)) < 0.02 * (f10 - f5), (f5, f10, f15)
-  rolled5, rolled10 = (flops(horizon=h, scan_unroll=1) for h in (5, 10))
+  rolled5, rolled10 = rolled(5), rolled(10)
   assert f10 - f5 > 1.5 * (rolled10 - rolled5), (f5, f10, rolled5, rolled10)
   assert abs(flops(seeds=2) - 2 * f5) < 0.005 * f5
