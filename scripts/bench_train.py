@@ -73,10 +73,11 @@ def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
   state, t_col, first_col = _time(jit("collect", donate=True), state, repeats, "collect")
   row = lambda t_eval, first_eval, evaluated: _row(cfg, env, mesh, t_upd, t_col, t_eval,
                                                    first_upd, first_col, first_eval, evaluated)
-  if with_eval and on_partial is not None:
-    on_partial(row(0.0, 0.0, False))
+  unevaluated = row(0.0, 0.0, False)
   if not with_eval:
-    return row(0.0, 0.0, False)
+    return unevaluated
+  if on_partial is not None:
+    on_partial(unevaluated)
   _, t_eval, first_eval = _time(jit("eval"), state, repeats, "eval", returns_state=False)
   return row(t_eval, first_eval, True)
 
