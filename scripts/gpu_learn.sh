@@ -42,7 +42,7 @@ run_agent_flags() { local t v d a kv; IFS=: read t v d a <<< "$1"; for kv in ${a
 # shell and ended the call). Without PARALLEL every RUN shares the runner "all".
 stop_runner() {   # waits for the whole group: the train process outlives the runner's shell
   local f=/tmp/learn_runner_$1.pid i g
-  pid_alive "$f" || return 0
+  pid_alive "$f" || { echo "no runner $1 is running (nothing to stop)"; return 0; }
   g=$(cat "$f")
   kill -TERM -- "-$g" 2>/dev/null || kill -TERM "$g"
   for i in $(seq 120); do

@@ -60,6 +60,10 @@ def test_stop_ends_one_runner_and_leaves_the_other(tmp_path):
     # the train process had the signal, so the run wrote its summary (resumable, not finished)
     summary = tmp_path / "runs" / "learn" / "stubtask-a-none" / "summary.json"
     assert json.loads(summary.read_text()) == {"finished": False}
+    out = _call(tmp_path, env, 0, RUNS[1], stop=RUNS[0])    # a second STOP of it says so
+    assert "no runner stubtask-a-none is running" in out, out
   finally:
     _call(tmp_path, env, 0, stop=" ".join(RUNS))
   assert not _alive("stubtask-a-none") and not _alive("stubtask-b-none")
+  for f in pathlib.Path("/tmp").glob("learn_runner_stubtask-*"):   # the script's runner files
+    f.unlink()
