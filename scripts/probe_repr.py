@@ -39,7 +39,7 @@ import numpy as np
 from mjx_infopower import agents, envs
 from mjx_infopower import outputs
 from mjx_infopower.agents import rssm
-from mjx_infopower.train import cli, rollout
+from mjx_infopower.train import checkpoint, cli, rollout
 
 # The CPU small-run sizes (BENCHMARKS.md, "CPU small-scale"): about a quarter of the paper's.
 SMALL = dict(encoder_channels=(16, 32, 64, 128), units=200, deter=100, rssm_hidden=100,
@@ -102,15 +102,23 @@ def probe(latents_fn, params, data, test_mask) -> dict:
   return out
 
 
+def policy_config(logdir: str, which: str, task: str):
+  """(checkpoint path, meta, run config) of the run or export at `logdir`; a run of another task
+  than `task` is refused (main checks this before it collects any frames)."""
+  from mjx_infopower.train import eval_cli
+  path, meta = eval_cli.checkpoint_path(logdir, which)
+  cfg = eval_cli.run_config(path, meta)
+  if cfg.task != task:
+    raise ValueError(f"{logdir} is a run of {cfg.task!r}; the probe's frames are {task!r} (--task)")
+  return path, meta, cfg
+
+
 def probe_policy(logdir: str, which: str, task: str, data, env, test_mask, ks=()) -> list[dict]:
   """One row per seed of the run (or export) at `logdir`: its checkpoint `which`'s parameters
   probed on `data`, nothing trained. The run's own config builds the agent; a run of another task
   or image size is refused."""
   from mjx_infopower.train import eval_cli, program, sharding
-  path, meta = eval_cli.checkpoint_path(logdir, which)
-  cfg = eval_cli.run_config(path, meta)
-  if cfg.task != task:
-    raise ValueError(f"{logdir} is a run of {cfg.task!r}; the probe's frames are {task!r} (--task)")
+  path, meta, cfg = policy_config(logdir, which, task)
   if tuple(data["obs"].shape[2:4]) != (cfg.image_size, cfg.image_size):
     raise ValueError(f"{logdir} sees {cfg.image_size}x{cfg.image_size} frames; the probe's are "
                      f"{data['obs'].shape[2]}x{data['obs'].shape[3]}")
@@ -155,6 +163,11 @@ def main(argv=None):
   if any(not 1 <= k < a.length for k in a.open_loop):
     p.error(f"--open-loop {a.open_loop}: each K must be 1 .. --length - 1 ({a.length - 1})")
   overrides = {**({} if a.full_size else SMALL), **cli.parse_overrides(a.set)}
+  if a.policy:
+    try:
+      policy_config(a.policy, a.checkpoint, a.task)     # a wrong --task fails before collecting
+    except (OSError, ValueError, checkpoint.CheckpointError) as e:
+      p.error(str(e))
   t0 = time.time()
   data, env = collect(a.task, a.episodes, a.length, None if a.distractor == "none" else a.distractor, a.seed)
   n_train = a.train_episodes

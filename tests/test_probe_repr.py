@@ -30,3 +30,21 @@ def test_policy_probe_reads_each_seed_of_an_export(tmp_path):
   assert rows[0]["r2/qpos"] != rows[1]["r2/qpos"]        # two seeds, two parameter sets
   with pytest.raises(ValueError, match="cartpole-balance"):
     probe_repr.probe_policy(str(tmp_path), "latest", "walker-walk", data, env, mask)
+
+
+def test_policy_of_another_task_is_refused_before_collecting(tmp_path, monkeypatch, capsys):
+  cfg = config.load("debug", seeds=1)
+  data, env = probe_repr.collect(TASK, 1, 4, None, 0)
+  params = jax.vmap(program.make_agent(cfg, env).init)(jax.random.split(jax.random.PRNGKey(0), 1)).params
+  export.write(str(tmp_path / "x"), {"config": cfg.json_dict(), "iteration": 1, "env_steps": 40},
+               params, jax.random.split(jax.random.PRNGKey(0), 1))
+
+  def no_collect(*args):
+    raise AssertionError("collected frames before checking --policy's task")
+  monkeypatch.setattr(probe_repr, "collect", no_collect)
+  for logdir, message in ((tmp_path / "x", "is a run of 'cartpole-balance'"),
+                          (tmp_path / "missing", "does not exist")):
+    with pytest.raises(SystemExit):
+      probe_repr.main(["--task", "walker-walk", "--policy", str(logdir),
+                       "--out", str(tmp_path / "p.json")])
+    assert message in capsys.readouterr().err
