@@ -258,6 +258,20 @@ def _kernel(rx, ry, rz, lo_ref, hi_ref, prm, lgt, tab, tex, sky_ref, r_out, g_ou
   s_out[...] = jnp.where(hit, col("seg_id").astype(jnp.int32), -1)
 
 
+# Inline every primitive's test (unroll=None on a GPU) only in scenes up to this many primitives.
+# Triton's compile of the inlined kernel grows faster than its size (docs/PERF_NOTES.md): on an
+# H100 cheetah's 9 compile in ~38 s with the env step, while quadruped's 23 had not compiled after
+# ~180 s (forty-second session) and rolled took 26.8 s with the physics and rendered 8192 frames
+# at 72,081 frames/s; the 37 of the all-features test model never finished either.
+UNROLL_MAX_PRIMITIVES = 16
+
+
+def default_unroll(st: Static, interpret: bool) -> bool:
+  """render()'s unroll=None: inline on a GPU (the form the ray kernels were timed in) for scenes
+  of at most UNROLL_MAX_PRIMITIVES primitives; rolled loops otherwise and in the interpreter."""
+  return not interpret and len(st.types) <= UNROLL_MAX_PRIMITIVES
+
+
 def render(st: Static, prims, light_xform, *, block: int = 256, interpret=None, unroll=None):
   """(rgb f32 [P, 3] before rounding, segmentation int32 [P]) of one frame.
 
@@ -265,12 +279,13 @@ def render(st: Static, prims, light_xform, *, block: int = 256, interpret=None, 
   light_xform: f32 [L, 6], each model light's world position and unit direction
   (`shading.light_poses`). vmap adds a grid axis; the static arrays stay unbatched.
   interpret: None = Pallas' interpreter unless on GPU (CPU use is for tests: slow). unroll:
-  inline every primitive (`raytrace.nearest_loop`); None = on GPU, loops in the interpreter."""
+  inline every primitive (`raytrace.nearest_loop`); None = `default_unroll` (on a GPU for scenes
+  of at most UNROLL_MAX_PRIMITIVES, loops otherwise and in the interpreter)."""
   assert block > 0 and block & (block - 1) == 0, f"block must be a power of two, got {block}"
   if interpret is None:
     interpret = jax.default_backend() != "gpu"
   if unroll is None:
-    unroll = not interpret
+    unroll = default_unroll(st, interpret)
   n_pix = st.rays[0].shape[0]
   block = min(block, 1 << max(n_pix - 1, 0).bit_length())
   padded = -(-n_pix // block) * block

@@ -45,6 +45,8 @@ case "${1:-1}" in
   # cartpole composited at 64; walker + render at 1 and 64, H200, compile ~30 s a row): the
   # 7 kernel tests (the all-features frame test did not finish in 90 s on an H200 either), walker
   # + render at 1024 and + composite at 1/64/1024, cartpole composited at 1024 (cut at 40 s)
+  # the all-features test model has 37 primitives: since the forty-second session its fused kernel
+  # is rolled by default (prediction: the frame test now finishes, in < 90 s)
   kernel_tests_rest 90   # 60 + 120 + 90 + 90 s
   timeout 80 $B --tasks walker-walk --batch-sizes 1024 --modes render --out "$OUT/env_walker_render_1024.json"
   timeout 200 $B --tasks walker-walk --batch-sizes 1,64,1024 --modes composite --out "$OUT/env_walker_composite.json"
@@ -113,11 +115,13 @@ case "${1:-1}" in
 7)
   # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
   # 8192, whose GPU compile was never timed, first with the longest limit)
-  # the rolled kernel first: quadruped's unrolled kernel IR is 3x walker's (all-features': 8x, the
-  # test that never finished), so its Triton compile may be the slow one
-  timeout 120 $B --tasks quadruped-walk --batch-sizes 8192 --modes render --render-impl fused-rolled \
-    --out "$OUT/env_quadruped_rolled.json"
-  timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --out "$OUT/env_quadruped.json"
+  # Measured (H100, forty-second session): quadruped at 8192, physics 77,580 frames/s, + render with
+  # the rolled kernel 72,081 (compile 26.8 s), the inlined kernel not compiled ~180 s into its
+  # step; since then the fused kernel rolls scenes of more than 16 primitives by default
+  # (render_fused.UNROLL_MAX_PRIMITIVES), so the step below is quadruped's rolled render and
+  # composite. Prediction: compile < 60 s a row, render + composite within 15% of physics.
+  timeout 200 $B --tasks quadruped-walk --batch-sizes 8192 --modes render,composite \
+    --out "$OUT/env_quadruped.json"
   timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
   timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
   ;;

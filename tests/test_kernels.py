@@ -267,6 +267,33 @@ def test_fused_kernel_unrolled_equals_rolled():
   assert render.make_renderer(m, kernel_unroll=False).impl == render.resolve_impl("auto")
 
 
+def test_fused_kernel_inlines_small_scenes_only(monkeypatch):
+  """render(unroll=None) on a GPU inlines the primitives of scenes up to UNROLL_MAX_PRIMITIVES
+  (cartpole 5, cheetah 9) and rolls larger ones (quadruped 23, the all-features model 37), whose
+  inlined kernels Triton did not compile in minutes; the interpreter always rolls."""
+  seen, kernel = [], render_fused._kernel
+  monkeypatch.setattr(render_fused, "_kernel",
+                      lambda *refs, **kw: (seen.append(kw["unroll"]), kernel(*refs, **kw))[1])
+  models = {"cartpole-balance": reference.load_model("cartpole-balance"),
+            "cheetah-run": reference.load_model("cheetah-run"),
+            "quadruped-walk": reference.load_model("quadruped-walk"),
+            "all-features": mujoco.MjModel.from_xml_string(_ALL_FEATURES)}
+  for name, want in (("cartpole-balance", True), ("cheetah-run", True),
+                     ("quadruped-walk", False), ("all-features", False)):
+    m = models[name]
+    sc, lights = scene_lib.make_scene(m), scene_lib.make_lights(m)
+    rays = renderer_lib.camera_rays(45.0, 16, 16)
+    st = render_fused.make_static(sc, lights, rays, np.full(256, 0.01, np.float32),
+                                  np.full(256, 50.0, np.float32), shadows=True, pixel_angle=0.01)
+    assert render_fused.default_unroll(st, interpret=False) == want, name
+    assert not render_fused.default_unroll(st, interpret=True), name
+    prims = jax.ShapeDtypeStruct(((len(sc.type) + 1) * raytrace.STRIDE,), jnp.float32)
+    light_xform = jax.ShapeDtypeStruct((lights.mode.shape[0], 6), jnp.float32)
+    jax.eval_shape(lambda p, lx, st=st: render_fused.render(st, p, lx, interpret=False), prims,
+                   light_xform)                     # traces the kernel as a GPU would build it
+    assert seen[-1] is want, (name, seen)
+
+
 @pytest.mark.parametrize("unroll", [True, False])
 def test_fused_lowers_to_triton_for_cuda(unroll):
   """The vmapped whole-frame kernel (every op: gathers, asin, pow, the shadow loop) lowers

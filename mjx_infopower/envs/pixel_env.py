@@ -77,7 +77,8 @@ class EnvConfig:
                                    # "pallas" (ray passes as kernels); "fused" (whole frame)
                                    # (kernels/raytrace.py, render_fused.py; for GPU: interpreted, slow, on CPU)
   render_kernel_unroll: bool | None = None  # "fused": inline every primitive in the kernel (None:
-                                   # on a GPU); False rolls them (smaller for Triton to compile)
+                                   # on a GPU for scenes of <= 16 primitives, so not quadruped's
+                                   # 23); False rolls them (smaller for Triton to compile)
   split: str = "train"             # distractor video split: "train" | "test" | "all"
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make

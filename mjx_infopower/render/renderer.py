@@ -340,8 +340,10 @@ def make_renderer(mj_model: mujoco.MjModel, camera: int = 0, height: int = 64, w
   kernel each (kernels/raytrace.py); "fused": the whole frame, shading included, as one kernel
   (kernels/render_fused.py). Both kernels are Triton on GPU and Pallas' slow interpreter
   elsewhere (CPU use is for tests); no culling with them. kernel_unroll ("fused" only): inline
-  every primitive's test in the kernel (`render_fused.render`'s unroll; None: on a GPU, rolled
-  loops in the interpreter); a rolled kernel is smaller for Triton to compile. With impl="auto"
+  every primitive's test in the kernel (`render_fused.render`'s unroll; None: on a GPU for
+  scenes of at most `render_fused.UNROLL_MAX_PRIMITIVES` primitives, rolled loops for larger ones,
+  quadruped's and ball_in_cup's, and in the interpreter); a rolled kernel is smaller for Triton to
+  compile. With impl="auto"
   it applies where "auto" picks the kernel and is ignored where it picks the XLA renderer, so
   one config serves GPU and CPU.
   All static (fix the program).
