@@ -349,6 +349,26 @@ def test_nwj_shift_reaches_the_bound(monkeypatch):
   assert out[1] - out[0] == pytest.approx(1.0, abs=1e-5), out
 
 
+def test_kl_above_free_nats_marks_the_updates_whose_kl_trains():
+  """loss/kl_above_free_nats is 1 exactly when the batch's mean KL exceeds the free nats (the KL
+  term's gradient is on), so an iteration's mean is the share of its updates that train the
+  posterior and the prior; the same params and batch on either side of the threshold."""
+  batch = make_batch()
+  kls = []
+  for free in (0.0, 1e6):
+    agent = agents.make("infopower-nwj", OBS, A, free_nats=free, **agents.DEBUG_OVERRIDES)
+    ts = agent.init(jax.random.PRNGKey(0))
+    grad, (_, m, _) = jax.jit(jax.grad(functools.partial(
+        world_model.model_loss, agent.nets, agent.config), has_aux=True))(
+            ts.params["model"], ts.params["actor"], batch, ts.lam, ts.c0, jax.random.PRNGKey(3))
+    assert float(m["loss/kl_above_free_nats"]) == (1.0 if free == 0.0 else 0.0), free
+    kls.append(float(m["loss/kl"]))
+    if free:   # below the free nats the prior head gets no gradient at all (Dreamer's form)
+      prior = {k: grad["rssm"]["params"][k] for k in ("img_hidden", "img_stats")}   # its head
+      assert all(float(jnp.abs(g).max()) == 0.0 for g in jax.tree.leaves(prior)), "prior trained"
+  assert kls[0] == kls[1] > 0.0
+
+
 def test_variants_match_the_paper_defaults():
   cfg = agents.VARIANTS["infopower-nwj"]
   assert cfg.encoder_channels == (32, 64, 128, 256) and cfg.encoder_kernel == 4

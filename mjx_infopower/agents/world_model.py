@@ -138,7 +138,11 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
     reward_ll = dists.gaussian_log_prob(reward[..., None],
                                         nets.reward.apply(model_params["reward"], feat), 1.0)
   c_seq = T * (jnp.mean(reward_ll) - kl_clipped)
-  metrics.update({"loss/kl": kl_mean, "loss/reward": jnp.mean(reward_ll)})
+  # 1 where the KL is above the free nats, i.e. where it gives the posterior (and, in Dreamer's
+  # form, the prior that imagination rolls out) a gradient: averaged over an iteration, the share
+  # of its updates that train them (docs/PERF_NOTES.md, forty-second session)
+  metrics.update({"loss/kl": kl_mean, "loss/reward": jnp.mean(reward_ll),
+                  "loss/kl_above_free_nats": (kl_mean > cfg.free_nats).astype(jnp.float32)})
 
   if nets.inverse is not None:   # empowerment: log q(a_{t-1} | z_t, z_{t-1}) + H(pi(. | z_{t-1}))
     with jax.named_scope("inverse"):
