@@ -22,6 +22,11 @@ infopower-nwj's and infopower-nce's at 100k) are read out on equal data:
 
   python scripts/probe_repr.py --task cartpole-balance_sparse --policy runs/x-policy --open-loop 5 15
 
+`--grad-terms` also records, at every probe, each model-loss term's gradient norm on the encoder
+and the RSSM (I(O;Z), reward, KL, the whole constraint; `term_grads`), on 4 fixed batches: which
+objective steers the representation, and whether the KL is above its free nats (no gradient
+below them).
+
 Prints a table (variant x update: I(O;Z) or reconstruction, R^2 qpos, R^2 qvel) and writes JSON.
 """
 
@@ -38,7 +43,8 @@ import numpy as np
 
 from mjx_infopower import agents, envs
 from mjx_infopower import outputs
-from mjx_infopower.agents import rssm
+from mjx_infopower.agents import agent as agent_lib
+from mjx_infopower.agents import rssm, world_model
 from mjx_infopower.train import checkpoint, cli, rollout
 
 # The CPU small-run sizes (BENCHMARKS.md, "CPU small-scale"): about a quarter of the paper's.
@@ -102,6 +108,43 @@ def probe(latents_fn, params, data, test_mask) -> dict:
   return out
 
 
+GRAD_TERMS = ("obs", "reward", "kl", "constraint")
+
+
+def term_grads(agent, params, batch, lam, c0, key) -> tuple[dict, dict]:
+  """({term: gradient of the model loss's term w.r.t. the model params}, the loss's metrics).
+  Terms: "obs" the I(O;Z) estimate (or reconstruction), "constraint" lam * C / T (reward + inverse
+  + the KL with its free nats; the loss is -(obs + constraint)), and inside it "reward" lam *
+  log q(r|z) and "kl" the unclipped mean KL (what the KL term's gradient is when above the free
+  nats, and is not below them). With Adam each parameter's step follows the sum, so a term whose
+  gradient is 100x smaller than another's hardly steers the encoder."""
+  cfg, nets = agent.config, agent.nets
+  T = batch["first"].shape[1]
+
+  def term(model, which):
+    _, (_, m, c) = world_model.model_loss(nets, cfg, model, params["actor"], batch, lam, c0, key)
+    value = {"obs": m.get("mi/obs", 0.0), "reward": lam * m["loss/reward"], "kl": m["loss/kl"],
+             "constraint": lam * c / T}[which]
+    return value, m
+  out = {}
+  for which in GRAD_TERMS:
+    out[which], metrics = jax.grad(term, has_aux=True)(params["model"], which)
+  return out, metrics
+
+
+def grad_term_norms(grads_fn, params, batches, lam, c0) -> dict:
+  """Mean over `batches` of each term's gradient norm on the encoder and on the RSSM
+  ("grad/obs/encoder", ...), and of the batches' mean KL ("grad/kl_value")."""
+  acc = {}
+  for i, batch in enumerate(batches):
+    grads, m = grads_fn(params, batch, lam, c0, jax.random.PRNGKey(7 + i))
+    for which, g in grads.items():
+      for part in ("encoder", "rssm"):
+        acc.setdefault(f"grad/{which}/{part}", []).append(float(jnp.sqrt(agent_lib.squared_norm(g[part]))))
+    acc.setdefault("grad/kl_value", []).append(float(m["loss/kl"]))
+  return {k: float(np.mean(v)) for k, v in acc.items()}
+
+
 def policy_config(logdir: str, which: str, task: str):
   """(checkpoint path, meta, run config) of the run or export at `logdir`; a run of another task
   than `task` is refused (main checks this before it collects any frames)."""
@@ -152,6 +195,10 @@ def main(argv=None):
   p.add_argument("--open-loop", type=int, nargs="*", default=[], metavar="K",
                  help="also probe the prior rolled K steps open loop with the recorded actions "
                       "(imagination's states), one R^2 pair per K")
+  p.add_argument("--grad-terms", action="store_true",
+                 help="also record each model-loss term's gradient norm on the encoder and the "
+                      "RSSM (I(O;Z), reward, KL, the whole constraint) at every probe, on 4 fixed "
+                      "training batches")
   p.add_argument("--policy", default=None, metavar="LOGDIR",
                  help="probe this run's (or export's) parameters, every seed, instead of training "
                       "--variants")
@@ -199,10 +246,16 @@ def main(argv=None):
       kb, ku = jax.random.split(key)
       return agent.update(ts, sample(kb), ku)
 
+    if a.grad_terms:
+      grads_fn = jax.jit(functools.partial(term_grads, agent))
+      fixed = [sample(jax.random.PRNGKey(100 + i)) for i in range(4)]
+
     key, m, t1 = jax.random.PRNGKey(a.seed + 1), {}, time.time()
     for u in range(a.updates + 1):
       if u % a.every == 0:
         row = {"variant": variant, "updates": u, **probe(latents_fn, ts.params, data, test_mask)}
+        if a.grad_terms:
+          row.update(grad_term_norms(grads_fn, ts.params, fixed, ts.lam, ts.c0))
         for name in ("mi/obs", "loss/recon", "loss/kl", "loss/reward"):
           if name in m:
             row[name] = float(m[name])
@@ -223,6 +276,13 @@ def main(argv=None):
     print(f"| {who(r)} | {r['updates']} | {r['r2/qpos']:.3f} | {r['r2/qvel']:.3f} | " +
           "".join(f"{r['r2/qpos' + k]:.3f} | {r['r2/qvel' + k]:.3f} | " for k in ks) +
           f"{obs_term:.3f} | {r.get('loss/kl', float('nan')):.2f} |")
+  if a.grad_terms:
+    print("\n| variant | updates | KL of the fixed batches | " +
+          " | ".join(f"grad {t} (encoder / RSSM)" for t in GRAD_TERMS) + " |")
+    print("|---|---|---|" + "---|" * len(GRAD_TERMS))
+    for r in results:
+      print(f"| {who(r)} | {r['updates']} | {r['grad/kl_value']:.2f} | " + " | ".join(
+          f"{r[f'grad/{t}/encoder']:.4f} / {r[f'grad/{t}/rssm']:.4f}" for t in GRAD_TERMS) + " |")
   with open(a.out, "w") as f:
     json.dump({"args": vars(a), "overrides": overrides, "results": results}, f, indent=1)
   print(f"wrote {a.out}")

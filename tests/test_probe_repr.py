@@ -48,3 +48,40 @@ def test_policy_of_another_task_is_refused_before_collecting(tmp_path, monkeypat
       probe_repr.main(["--task", "walker-walk", "--policy", str(logdir),
                        "--out", str(tmp_path / "p.json")])
     assert message in capsys.readouterr().err
+
+
+def test_grad_terms_split_the_model_loss_gradient():
+  """term_grads: the I(O;Z) and constraint terms' gradients sum to minus the model loss's (the
+  loss is -(obs + constraint)); above the free nats the constraint carries the KL's gradient to
+  the prior's head, below them it carries none while the unclipped KL's would be nonzero."""
+  from mjx_infopower import agents
+  from mjx_infopower.agents import world_model
+  from tests.test_agents import OBS, A, make_batch
+  batch, key = make_batch(), jax.random.PRNGKey(3)
+  for free in (0.0, 1e6):
+    agent = agents.make("infopower-nwj", OBS, A, free_nats=free, **agents.DEBUG_OVERRIDES)
+    ts = agent.init(jax.random.PRNGKey(0))
+
+    @jax.jit
+    def both(params):
+      loss = lambda m: world_model.model_loss(agent.nets, agent.config, m, params["actor"], batch,
+                                              ts.lam, ts.c0, key)[0]
+      return probe_repr.term_grads(agent, params, batch, ts.lam, ts.c0, key), jax.grad(loss)(
+          params["model"])
+    (grads, metrics), loss_grad = both(ts.params)
+    for g_obs, g_c, g_loss in zip(*(jax.tree.leaves(t) for t in (grads["obs"], grads["constraint"],
+                                                                   loss_grad))):
+      np.testing.assert_allclose(np.asarray(g_obs + g_c), -np.asarray(g_loss), rtol=1e-4, atol=1e-6)
+    head = lambda g: np.concatenate([np.ravel(x) for k in ("img_hidden", "img_stats")
+                                     for x in jax.tree.leaves(g["rssm"]["params"][k])])
+    assert np.abs(head(grads["kl"])).max() > 0
+    assert (np.abs(head(grads["constraint"])).max() > 0) == (free == 0.0), free
+  # grad_term_norms averages each term's norm (encoder, RSSM) and the KL over the batches
+  scaled = [jax.tree.map(lambda x, c=c: c * x, grads) for c in (1.0, 3.0)]
+  calls = iter([(scaled[0], {"loss/kl": 0.5}), (scaled[1], {"loss/kl": 1.5})])
+  norms = probe_repr.grad_term_norms(lambda *args: next(calls), ts.params, [batch, batch], 1.0, 0.0)
+  assert norms["grad/kl_value"] == 1.0
+  enc = float(np.sqrt(sum(np.sum(np.square(x)) for x in jax.tree.leaves(grads["obs"]["encoder"]))))
+  assert norms["grad/obs/encoder"] == pytest.approx(2.0 * enc, rel=1e-5)
+  assert set(norms) == {f"grad/{t}/{p}" for t in probe_repr.GRAD_TERMS
+                        for p in ("encoder", "rssm")} | {"grad/kl_value"}
