@@ -589,3 +589,34 @@ def test_hoisted_scan_grads_equal_the_per_step_ones():
   # not vacuous: the scanned layers' gradients are there (and, above, the hoisted program differs)
   assert float(jnp.max(jnp.abs(ref[0][0]["rssm"]["params"]["gru"]["gates"]["kernel"]))) > 1e-6
   assert float(jnp.max(jnp.abs(ref[1][0][0]["params"]["MLP_0"]["Dense_0"]["kernel"]))) > 1e-6
+
+
+def test_prior_head_always_trains_only_the_prior_head_below_the_free_nats():
+  """prior_head_always: below the free nats the prior's head (img_hidden, img_stats) gets the
+  gradient of KL(sg(post) || prior) and every other parameter exactly the default's; the loss's
+  value is the default's; above the free nats the gradients are the default's everywhere."""
+  batch, key = make_batch(), jax.random.PRNGKey(3)
+  head = ("img_hidden", "img_stats")
+  for free in (0.0, 1e6):
+    out = []
+    for on in (False, True):
+      agent = agents.make("infopower-nwj", OBS, A, free_nats=free, prior_head_always=on,
+                          **agents.DEBUG_OVERRIDES)
+      ts = agent.init(jax.random.PRNGKey(0))
+      out.append(jax.jit(jax.value_and_grad(functools.partial(
+          world_model.model_loss, agent.nets, agent.config), has_aux=True))(
+              ts.params["model"], ts.params["actor"], batch, ts.lam, ts.c0, key))
+    (loss0, _), g0 = out[0]
+    (loss1, _), g1 = out[1]
+    assert float(loss0) == float(loss1)
+    for path, a in jax.tree_util.tree_leaves_with_path(g0):
+      b = g1
+      for k in path:
+        b = b[k.key]
+      in_head = any(getattr(k, "key", None) in head for k in path)
+      if free and in_head:
+        assert float(jnp.abs(a).max()) == 0.0 and float(jnp.abs(b).max()) > 0.0, path
+      else:
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=str(path))
+  with pytest.raises(ValueError, match="prior_head_always"):
+    agents.make("infopower-nwj", OBS, A, prior_head_always=True, free_nats_prior=True)

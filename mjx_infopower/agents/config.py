@@ -141,6 +141,13 @@ class AgentConfig:
                                  # True: the prior keeps learning below free_nats (only the
                                  # posterior is freed; bounds.kl_free_nats_prior_trained), which
                                  # stopped the contrastive term from learning (README "Decisions")
+  prior_head_always: bool = False  # Dreamer's form with the prior's head (deter -> prior stats,
+                                 # the part imagination samples from) trained on
+                                 # KL(sg(post) || prior(sg(deter))) on the updates whose KL is
+                                 # below free_nats too; nothing else gets that gradient, so the
+                                 # representation is the default's. The contrastive runs' KL sat
+                                 # below 1 nat on most updates (docs/PERF_NOTES.md, forty-second
+                                 # session), leaving the head untrained there
   c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
   lambda_init: float = 1.0
   dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)
@@ -233,6 +240,9 @@ class AgentConfig:
     if self.negative_window and self.obs_bound not in CONTRASTIVE_BOUNDS:
       warnings.warn(f"negative_window={self.negative_window} has no effect with "
                     f"obs_bound={self.obs_bound!r}: it has no contrastive negatives", stacklevel=3)
+    if self.prior_head_always and self.free_nats_prior:
+      raise ValueError("prior_head_always is for Dreamer's free-nats form; free_nats_prior=True "
+                       "already trains the prior below the free nats")
     if self.inverse_std < 0:
       raise ValueError(f"inverse_std must be >= 0 (0 = learned), got {self.inverse_std}")
     if self.inverse_features not in INVERSE_FEATURES:

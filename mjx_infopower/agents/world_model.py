@@ -10,7 +10,8 @@ over the B sequences of the batch. So the constraint reads "per sequence of T st
 reward and empowerment bounds add up to at least c0 nats". Every C_t term is a per-step quantity:
 the KL is Dreamer's free-nats form (max(mean KL, free_nats), applied per step, so T * that in the
 sum; `free_nats_prior=True` trains the prior below the free nats instead, see
-bounds.kl_free_nats_prior_trained); the empowerment term is summed over the T - 1 transitions
+bounds.kl_free_nats_prior_trained; `prior_head_always=True` trains the prior's head alone below
+them); the empowerment term is summed over the T - 1 transitions
 inside a sequence that do not cross an episode start. The model is trained by gradient descent
 on -L / T: dividing by the constant T keeps Adam and the clip-at-100 on Dreamer's per-step scale
 and changes no optimum.
@@ -133,6 +134,14 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   else:   # Dreamer's: below free_nats neither side gets a gradient
     kl = dists.gaussian_kl(post["mean"], post["std"], prior["mean"], prior["std"])  # [B, T]
     kl_clipped, kl_mean = bounds.kl_free_nats(kl, cfg.free_nats)
+    if cfg.prior_head_always:   # below the free nats, the prior's head alone learns the KL
+      with jax.named_scope("prior_head"):
+        sg = jax.lax.stop_gradient
+        head_mean, head_std = nets.rssm.apply(model_params["rssm"], sg(post["deter"]),
+                                              method=rssm.RSSM.prior_stats)
+        kl_head = jnp.mean(dists.gaussian_kl(sg(post["mean"]), sg(post["std"]), head_mean, head_std))
+        # value unchanged; above the free nats the KL's own gradient already trains the head
+        kl_clipped = kl_clipped + jnp.where(kl_mean > cfg.free_nats, 0.0, kl_head - sg(kl_head))
   # Reward term: log q(r | z), unit-variance Gaussian.
   with jax.named_scope("reward_head"):
     reward_ll = dists.gaussian_log_prob(reward[..., None],
