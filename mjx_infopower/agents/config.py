@@ -144,10 +144,11 @@ class AgentConfig:
   prior_head_always: bool = False  # Dreamer's form with the prior's head (deter -> prior stats,
                                  # the part imagination samples from) trained on
                                  # KL(sg(post) || prior(sg(deter))) on the updates whose KL is
-                                 # below free_nats too; nothing else gets that gradient, so the
-                                 # representation is the default's. The contrastive runs' KL sat
-                                 # below 1 nat on most updates (docs/PERF_NOTES.md, forty-second
-                                 # session), leaving the head untrained there
+                                 # below free_nats too; nothing else gets that gradient (but the
+                                 # trained head lowers the KL, so the free-nats gate opens for the
+                                 # posterior less often). The contrastive runs' KL sat below 1 nat
+                                 # on most updates (docs/PERF_NOTES.md, forty-second session),
+                                 # leaving the head untrained there
   c0: float = 1000.0        # constraint level: sum_t C_t >= c0, per sequence (see world_model.py)
   lambda_init: float = 1.0
   dual_lr: float = 1e-3     # lambda <- clip(lambda - dual_lr * (C - c0), 0, lambda_max)
