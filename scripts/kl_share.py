@@ -6,24 +6,21 @@ to the run's last eval return. Runs logged since the forty-second session also c
 
   python scripts/kl_share.py docs/results/train_*_metrics.jsonl.gz [--free-nats 1] [--windows 0,20000,50000,101000]
 
-A run's free nats are read from its variant (dreamer: 3, the others 1) unless --free-nats is
-given. docs/PERF_NOTES.md, forty-second session, has the table this printed for the GPU runs.
+A run's free nats are its variant's default (`agents.VARIANTS`: dreamer 3, the others 1) unless
+--free-nats is given. docs/PERF_NOTES.md, forty-second session, has the table this printed for the GPU runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
+import os
+import sys
 
 import numpy as np
 
-DREAMER_FREE_NATS = 3.0   # agents.VARIANTS["dreamer"].free_nats; the other variants' is 1
-
-
-def read(path: str) -> list[dict]:
-  with (gzip.open(path, "rt") if path.endswith(".gz") else open(path)) as f:
-    return [json.loads(line) for line in f if line.strip()]
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from mjx_infopower.agents import config as agent_config  # noqa: E402  (no jax at import)
+from mjx_infopower.train import logs  # noqa: E402
 
 
 def share(rows: list[dict], free_nats: float, windows: list[int]) -> list[tuple]:
@@ -61,9 +58,17 @@ def main(argv=None):
       f"{lo // 1000}-{hi // 1000}k: mean KL / share above" for lo, hi in zip(windows[:-1], windows[1:])) + " |")
   print("|---|---|---|" + "---|" * (len(windows) - 1))
   for path in a.metrics:
-    rows = read(path)
+    try:
+      rows = logs.read_metrics(path)
+    except (OSError, ValueError) as e:
+      p.error(str(e))
     variant = next((r["variant"] for r in rows if "variant" in r), "?")
-    free = a.free_nats if a.free_nats is not None else (DREAMER_FREE_NATS if variant == "dreamer" else 1.0)
+    if a.free_nats is not None:
+      free = a.free_nats
+    elif variant in agent_config.VARIANTS:
+      free = agent_config.VARIANTS[variant].free_nats
+    else:
+      p.error(f"{path}: variant {variant!r} is not one of {sorted(agent_config.VARIANTS)}; give --free-nats")
     step, ret = last_eval(rows)
     cells = [f"{kl:.3f} / {s:.2f}" + (f" ({u:.2f} of updates)" if u is not None else "")
              for _, _, kl, s, u in share(rows, free, windows)]

@@ -2,6 +2,8 @@
 import gzip
 import json
 
+import pytest
+
 from tests import script_module
 
 kl_share = script_module.load("kl_share")
@@ -25,3 +27,15 @@ def test_share_counts_iterations_above_the_free_nats_per_window(tmp_path, capsys
   kl_share.main([str(path), "--windows", "0,20000,50000"])
   out = capsys.readouterr().out
   assert "| run | infopower-nwj | 200 at 27k | 1.050 / 0.50 | 0.925 / 0.50 (0.25 of updates) |" in out
+
+
+def test_bad_input_is_a_usage_error_naming_it(tmp_path, capsys):
+  path = tmp_path / "metrics.jsonl"
+  path.write_text(json.dumps({"seed": 0, "env_steps": 1000, "variant": "mystery", "loss/kl": 1.2}) + "\n")
+  for argv, message in (([str(tmp_path / "none.jsonl")], "no metrics file"),
+                        ([str(path)], "variant 'mystery' is not one of")):
+    with pytest.raises(SystemExit):
+      kl_share.main(argv)
+    assert message in capsys.readouterr().err
+  kl_share.main([str(path), "--free-nats", "1"])          # told the free nats, it reads the run
+  assert "| 1.200 / 1.00 |" in capsys.readouterr().out
