@@ -121,15 +121,15 @@ def term_grads(agent, params, batch, lam, c0, key) -> tuple[dict, dict]:
   cfg, nets = agent.config, agent.nets
   T = batch["first"].shape[1]
 
-  def term(model, which):
+  def terms(model):
     _, (_, m, c) = world_model.model_loss(nets, cfg, model, params["actor"], batch, lam, c0, key)
-    value = {"obs": m.get("mi/obs", 0.0), "reward": lam * m["loss/reward"], "kl": m["loss/kl"],
-             "constraint": lam * c / T}[which]
-    return value, m
-  out = {}
-  for which in GRAD_TERMS:
-    out[which], metrics = jax.grad(term, has_aux=True)(params["model"], which)
-  return out, metrics
+    return {"obs": m["mi/obs"], "reward": lam * m["loss/reward"], "kl": m["loss/kl"],
+            "constraint": lam * c / T}, m
+  # one forward pass, one pullback per term
+  values, pullback, metrics = jax.vjp(terms, params["model"], has_aux=True)
+  one_hot = lambda which: {k: jnp.ones_like(v) if k == which else jnp.zeros_like(v)
+                           for k, v in values.items()}
+  return {which: pullback(one_hot(which))[0] for which in GRAD_TERMS}, metrics
 
 
 def grad_term_norms(grads_fn, params, batches, lam, c0) -> dict:
