@@ -134,14 +134,15 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   else:   # Dreamer's: below free_nats neither side gets a gradient
     kl = dists.gaussian_kl(post["mean"], post["std"], prior["mean"], prior["std"])  # [B, T]
     kl_clipped, kl_mean = bounds.kl_free_nats(kl, cfg.free_nats)
-    if cfg.prior_head_always:   # below the free nats, the prior's head alone learns the KL
-      with jax.named_scope("prior_head"):
-        sg = jax.lax.stop_gradient
-        head_mean, head_std = nets.rssm.apply(model_params["rssm"], sg(post["deter"]),
-                                              method=rssm.RSSM.prior_stats)
-        kl_head = jnp.mean(dists.gaussian_kl(sg(post["mean"]), sg(post["std"]), head_mean, head_std))
-        # value unchanged; above the free nats the KL's own gradient already trains the head
-        kl_clipped = kl_clipped + jnp.where(kl_mean > cfg.free_nats, 0.0, kl_head - sg(kl_head))
+  kl_above = kl_mean > cfg.free_nats   # the KL term gives the posterior a gradient (either form)
+  if cfg.prior_head_always:   # Dreamer's form only (AgentConfig.check): below the free nats, the
+    with jax.named_scope("prior_head"):   # prior's head alone learns the KL
+      sg = jax.lax.stop_gradient
+      head_mean, head_std = nets.rssm.apply(model_params["rssm"], sg(post["deter"]),
+                                            method=rssm.RSSM.prior_stats)
+      kl_head = jnp.mean(dists.gaussian_kl(sg(post["mean"]), sg(post["std"]), head_mean, head_std))
+      # value unchanged; above the free nats the KL's own gradient already trains the head
+      kl_clipped = kl_clipped + jnp.where(kl_above, 0.0, kl_head - sg(kl_head))
   # Reward term: log q(r | z), unit-variance Gaussian.
   with jax.named_scope("reward_head"):
     reward_ll = dists.gaussian_log_prob(reward[..., None],
@@ -151,7 +152,7 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
   # form, the prior that imagination rolls out) a gradient: averaged over an iteration, the share
   # of its updates that train them (docs/PERF_NOTES.md, forty-second session)
   metrics.update({"loss/kl": kl_mean, "loss/reward": jnp.mean(reward_ll),
-                  "loss/kl_above_free_nats": (kl_mean > cfg.free_nats).astype(jnp.float32)})
+                  "loss/kl_above_free_nats": kl_above.astype(jnp.float32)})
 
   if nets.inverse is not None:   # empowerment: log q(a_{t-1} | z_t, z_{t-1}) + H(pi(. | z_{t-1}))
     with jax.named_scope("inverse"):
