@@ -34,7 +34,7 @@ def test_policy_probe_reads_each_seed_of_an_export(tmp_path):
 
 def test_policy_of_another_task_is_refused_before_collecting(tmp_path, monkeypatch, capsys):
   cfg = config.load("debug", seeds=1)
-  data, env = probe_repr.collect(TASK, 1, 4, None, 0)
+  env = program.make_env(cfg, "train")        # the agent's action size; no frames needed
   params = jax.vmap(program.make_agent(cfg, env).init)(jax.random.split(jax.random.PRNGKey(0), 1)).params
   export.write(str(tmp_path / "x"), {"config": cfg.json_dict(), "iteration": 1, "env_steps": 40},
                params, jax.random.split(jax.random.PRNGKey(0), 1))
