@@ -90,7 +90,9 @@ def _row(cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval,
   evals = (1 + iters // period + (1 if iters % period else 0)) if evaluated else 0  # as loop.py
   # projection for the full run: prefill is collection at random actions (~ the same cost as
   # collect, a slight over-estimate), plus the evaluations (at 0, every eval_every env steps, end)
-  total_s = iters * (t_upd + t_col) + cfg.prefill_rounds() * t_col + evals * t_eval
+  # (streaming, collect_steps > 0: the prefill's ticks per env in units of one collection's)
+  prefill = cfg.prefill_ticks(L) / cfg.collect_steps if cfg.streaming else cfg.prefill_rounds()
+  total_s = iters * (t_upd + t_col) + prefill * t_col + evals * t_eval
   return {
       "task": cfg.task, "variant": cfg.variant, "distractor": cfg.distractor, "seeds": cfg.seeds,
       "devices": int(mesh.devices.size), "platform": jax.devices()[0].platform,

@@ -61,3 +61,25 @@ def test_nbytes_matches_allocation():
   state = replay.init(10, (8, 8, 3), 3)
   real = sum(x.nbytes for x in jax.tree.leaves(state))
   assert replay.nbytes(10, (8, 8, 3), 3) == real == 10 * (8 * 8 * 3 + 12 + 4 + 1) + 4
+
+
+def test_streams_keep_each_sequence_inside_one_stream():
+  S, per, n, T = 3, 10, 4, 5
+  state = replay.init(S * per, (4, 4, 3), 2, streams=S)
+  insert = jax.jit(replay.insert)
+  for chunk in range(5):   # 20 frames per stream through rings of 10: wraps
+    ep = [_episode(chunk * n, n) for _ in range(S)]
+    rows = {k: jnp.stack([e[k] for e in ep]) for k in replay.FIELDS}
+    rows["reward"] = rows["reward"] + 1000.0 * jnp.arange(S)[:, None]   # stream id in the thousands
+    state = insert(state, rows)
+  assert int(state.written) == 20 and int(state.size()) == per
+  batch = jax.jit(replay.sample, static_argnums=(2, 3))(state, jax.random.PRNGKey(0), 256, T)
+  r = np.asarray(batch["reward"])
+  stream, step = r // 1000, r % 1000
+  assert (stream == stream[:, :1]).all() and set(stream[:, 0].tolist()) == {0, 1, 2}
+  np.testing.assert_array_equal(np.diff(step, axis=1), 1.0)
+  assert step.min() >= 20 - per and step.max() <= 19
+  with pytest.raises(ValueError, match="not a multiple of its 3 streams"):
+    replay.init(10, (4, 4, 3), 2, streams=3)
+  with pytest.raises(ValueError, match="3 streams of 10"):
+    replay.insert(state, {k: jnp.concatenate([v, v, v], 1) for k, v in rows.items()})

@@ -55,19 +55,24 @@ class FakeEnv:
     data = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
     level = jnp.asarray(3 if level is None else level, jnp.int32)
     info = {"qpos": data[:1], "qvel": data[1:], "first": jnp.asarray(True), "level": level,
-            "steps": jnp.zeros((), jnp.int32)}
+            "steps": jnp.zeros((), jnp.int32), "rng": jax.random.fold_in(rng, 1)}
     return FakeState(data=data, obs=self._obs(data, level), reward=jnp.zeros(()), done=jnp.zeros(()),
                      metrics={}, info=info)
 
   def step(self, state, action):
+    """One step; the step after done=1 is an auto-reset (a new episode: reward 0, `first`), as
+    PixelEnv's."""
     assert action.shape == (self.action_size,), action.shape
     vel = 0.9 * state.data[1] + 0.2 * action[0]
     pos = state.data[0] + vel
     data = jnp.stack([pos, vel])
     steps = state.info["steps"] + 1
-    info = {**state.info, "qpos": data[:1], "qvel": data[1:], "first": jnp.asarray(False), "steps": steps}
-    return state.replace(data=data, obs=self._obs(data, info["level"]), reward=jnp.exp(-pos ** 2),
-                         done=(steps >= self.episode_length).astype(jnp.float32), info=info)
+    info = {**state.info, "qpos": data[:1], "qvel": data[1:], "first": jnp.asarray(False), "steps": steps,
+            "rng": jax.random.fold_in(state.info["rng"], 2)}
+    stepped = state.replace(data=data, obs=self._obs(data, info["level"]), reward=jnp.exp(-pos ** 2),
+                            done=(steps >= self.episode_length).astype(jnp.float32), info=info)
+    fresh = self.reset(state.info["rng"], level=state.info["level"])
+    return jax.tree.map(lambda a, b: jnp.where(state.done > 0, a, b), fresh, stepped)
 
   def render(self, state):
     return {"rgb": state.obs, "segmentation": jnp.zeros(state.obs.shape[:2], jnp.int32)}

@@ -165,3 +165,66 @@ def test_replicate_places_once_and_keeps_placed_arrays():
   bound = sharding.jit_seeds_with_constants(lambda c, x: x + c["v"].sum(), placed, mesh)
   assert bound._constants["v"] is placed["v"]
   np.testing.assert_array_equal(bound(jnp.zeros(2, jnp.int32)), [66, 66])
+
+
+def test_streaming_envs_run_on_across_iterations():
+  # 2 envs per seed, 4 ticks each per iteration; the fake env's episode is 6 steps = 7 ticks
+  cfg = _cfg(envs_per_seed=2, collect_steps=4, prefill_episodes=2, env_steps=60)
+  P = cfg.prefill_ticks(6)
+  assert P == 7 and cfg.prefill_env_steps(6) == 2 * 2 * 6
+  n = cfg.num_iterations(6)
+  assert cfg.stream_env_steps(P + n * 4, 6) >= 60 > cfg.stream_env_steps(P + (n - 1) * 4, 6)
+  assert cfg.capacity(6) == 2 * (P + n * 4)
+  init_fn, iteration_fn, _ = _program(cfg)
+  iter_v = jax.jit(jax.vmap(iteration_fn))
+  state = jax.jit(jax.vmap(init_fn))(program.seed_keys(cfg), program.per_seed_hparams(cfg))
+  assert int(state.replay.written[0]) == 7 and int(state.env_steps[0]) == 24
+  returns = []
+  for _ in range(3):
+    state, m = iter_v(state)
+    returns.append(np.asarray(m["train/return"]))
+  assert int(state.replay.written[0]) == 19
+  np.testing.assert_array_equal(state.env_steps, cfg.stream_env_steps(19, 6))   # 2*2*(19 - 3)
+  cap = state.replay.obs.shape[1] // 2           # per seed: 2 rings, one per env
+  rows = {k: np.asarray(getattr(state.replay, k))[0].reshape(2, cap, *getattr(state.replay, k).shape[2:])[:, :19]
+          for k in ("first", "reward", "action")}
+  np.testing.assert_array_equal(rows["first"], np.broadcast_to(np.arange(19) % 7 == 0, (2, 19)))
+  assert (rows["reward"][rows["first"]] == 0).all() and (rows["action"][rows["first"]] == 0).all()
+  # iteration 2 (ticks 11-14) ends the episode of rows 7-13 in both envs; iteration 3 ends none
+  np.testing.assert_allclose(returns[1][0], rows["reward"][:, 8:14].sum(1).mean(), rtol=1e-5)
+  assert np.isnan(returns[2]).all() and np.isfinite(returns[0]).all()
+  # the vmapped run's seed 1 equals a run of that seed alone
+  one = jax.jit(init_fn)(program.seed_keys(cfg)[1])
+  for _ in range(3):
+    one, _ = jax.jit(iteration_fn)(one)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(np.asarray(a)[1], b, rtol=1e-5, atol=1e-6),
+               state, jax.tree.map(np.asarray, one))
+  with pytest.raises(ValueError, match="multiple of envs_per_seed 2"):
+    _cfg(envs_per_seed=2, collect_steps=4, replay_capacity=33)
+
+
+def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets():
+  from mjx_infopower import envs
+  from mjx_infopower.train import rollout
+  env = envs.make("cartpole-balance", image_size=16)
+  L, A = 4, env.action_size
+
+  def act(carry, obs, prev_action, first, key):   # deterministic, from the frame
+    return carry, jnp.full((A,), jnp.tanh(obs.astype(jnp.float32).mean() / 64.0 - 1.0))
+
+  rng = jax.random.PRNGKey(3)
+  want = jax.jit(lambda k: rollout.rollout(env, act, jnp.zeros(()), k, L, 3))(rng)
+  st, row0 = jax.jit(lambda k: rollout.stream_start(env, k, jnp.zeros(()), 3))(jax.random.split(rng)[0])
+  st, rows, finished, steps = jax.jit(
+      lambda s: rollout.stream(env, act, s, jax.random.PRNGKey(9), L + 2, L, 2))(st)
+  got = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), row0, rows)   # L + 3 rows
+  for k in ("obs", "action", "reward", "first", "qpos"):
+    np.testing.assert_allclose(np.asarray(got[k][:L + 1], np.float32), np.asarray(want[k], np.float32),
+                               rtol=1e-5, atol=1e-5, err_msg=k)
+  # tick L + 1 is the env's auto-reset: the next episode's first frame, then its first step
+  np.testing.assert_array_equal(np.asarray(got["first"][L:]), [False, True, False])
+  assert float(got["reward"][L + 1]) == 0 and not np.asarray(got["action"][L + 1]).any()
+  assert not np.array_equal(np.asarray(got["obs"][L + 1]), np.asarray(got["obs"][L]))
+  assert int(steps) == (L + 1) * 2 and int(st["t"]) == 1
+  np.testing.assert_allclose(float(finished[L]), float(want["reward"].sum()), rtol=1e-5)
+  assert np.isnan(np.asarray(finished)[np.arange(L + 2) != L]).all()

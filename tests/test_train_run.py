@@ -10,6 +10,8 @@ import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from mjx_infopower.train import checkpoint
@@ -239,9 +241,12 @@ def test_two_processes_equal_one_and_a_signal_to_one_stops_both(tmp_path):
 
 @pytest.mark.slow
 def test_sigkill_then_resume_real_env_debug_preset(tmp_path):
-  """The same exactness check with the real env and agent (debug preset; a few minutes on 2 cores)."""
+  """The same exactness check with the real env and agent (debug preset; a few minutes on 2 cores),
+  its envs streaming (`collect_steps`): the checkpoint then holds the envs' mid-episode states too
+  (MJX data, zero-size arrays included)."""
   full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
-  over = dict(_real=True, env_steps=240, checkpoint_every=2)   # 4 iterations after the prefill
+  # 2 envs x 7 ticks per iteration, 21 ticks of prefill per env: 4 iterations reach 184 env steps
+  over = dict(_real=True, env_steps=184, checkpoint_every=2, envs_per_seed=2, collect_steps=7)
   r = _run(full, **over)
   assert r.returncode == 0, r.stderr[-3000:]
   r = _run(cut, kill=3, **over)
@@ -373,3 +378,18 @@ def test_cpu_limit_is_host_ram_shared_by_the_meshs_devices(tmp_path, monkeypatch
   assert memory.device_limit_bytes(cfg, num_devices=2)[0] == 1073741824 // 2
   small.write_text("max\n")                              # cgroup v2: no limit
   assert memory.device_limit_bytes(cfg)[0] == ram
+
+
+def test_checkpoint_round_trips_an_env_state_with_zero_size_arrays(tmp_path):
+  """A streaming run's state holds its envs' MJX data, whose zero-size arrays (cartpole's `act`)
+  orbax cannot save: they are left out and rebuilt from the abstract state on restore."""
+  from mjx_infopower import envs
+  env = envs.make("cartpole-balance", image_size=8)
+  state = {"env": jax.jit(env.reset)(jax.random.PRNGKey(0)), "x": jnp.arange(3.0)}
+  assert any(x.size == 0 for x in jax.tree.leaves(state))
+  path = checkpoint.save(str(tmp_path), state, 1, 0, config.load("debug"), 1)
+  back = checkpoint.restore(path, jax.eval_shape(lambda: state))
+  assert jax.tree.structure(back) == jax.tree.structure(state)
+  for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(state)):
+    assert a.shape == b.shape and a.dtype == b.dtype, (a.shape, b.shape, a.dtype, b.dtype)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

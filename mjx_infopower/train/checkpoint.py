@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import re
 import shutil
 from typing import Any, Callable
 
 import jax
+import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from mjx_infopower.train import config as config_lib
@@ -47,7 +49,7 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
       shutil.rmtree(path)
     sharding.sync("mjx_infopower_checkpoint_clear")
   ckptr = ocp.StandardCheckpointer()
-  ckptr.save(os.path.join(path, "state"), state)
+  ckptr.save(os.path.join(path, "state"), _without_empty(state))
   ckptr.wait_until_finished()
   ckptr.close()
   if jax.process_index() == 0:
@@ -144,15 +146,43 @@ def _restore_error(path: str, e: Exception) -> CheckpointError:
                          f"(restore failed: {type(e).__name__}: {detail}){hint}")
 
 
+def _empty(x) -> bool:
+  return math.prod(x.shape) == 0
+
+
+def _without_empty(tree):
+  """`tree` with its zero-size arrays as None: orbax cannot save them ("Cannot save arrays with
+  zero size"), and they hold nothing (an env state's `mjx.Data` has some, e.g. `act` without
+  actuator state)."""
+  return jax.tree.map(lambda x: None if _empty(x) else x, tree)
+
+
+def _with_empty(restored, abstract):
+  """`restored` (from a `_without_empty` tree) with its zero-size arrays back, as in `abstract`."""
+  want, treedef = jax.tree.flatten(abstract)
+  got = jax.tree.leaves(restored, is_leaf=lambda x: x is None)
+  if len(got) != len(want):
+    return restored                       # the structure check after it names the mismatch
+
+  def fill(g, w):
+    if g is not None or not _empty(w):
+      return g
+    zero = jnp.zeros(w.shape, w.dtype)
+    sharding = getattr(w, "sharding", None)
+    return jax.device_put(zero, sharding) if sharding is not None else zero
+  return treedef.unflatten([fill(g, w) for g, w in zip(got, want)])
+
+
 def restore(path: str, abstract_state):
   """The state saved at `path`, laid out like `abstract_state` (ShapeDtypeStructs with shardings)."""
   ckptr = ocp.StandardCheckpointer()
   try:
-    state = ckptr.restore(os.path.join(path, "state"), abstract_state)
+    state = ckptr.restore(os.path.join(path, "state"), _without_empty(abstract_state))
   except Exception as e:  # orbax/tensorstore raise many types for truncated or foreign files
     raise _restore_error(path, e) from e
   finally:
     ckptr.close()
+  state = _with_empty(state, abstract_state)
   got = jax.tree.structure(state)
   want = jax.tree.structure(abstract_state)
   if got != want:

@@ -70,6 +70,11 @@ class TrainConfig:
   batch_size: int = _f(50, "sequences per update batch (paper: 50)")
   seq_len: int = _f(50, "sequence length of a batch (paper: 50)")
   envs_per_seed: int = _f(1, "K envs collected in parallel per seed per iteration (paper: 1)")
+  collect_steps: int = _f(0, "env ticks per env per iteration (0 = K whole episodes per iteration, "
+                          "the paper's protocol at K=1); N > 0: the K envs run on across iterations, "
+                          "N ticks each (a tick = one agent step, or the reset frame that starts an "
+                          "episode), Dreamer's train_every with parallel envs: e.g. --envs-per-seed 16 "
+                          "--collect-steps 31 keeps the paper's 100 updates per ~1,000 env steps")
   episode_steps: int = _f(0, "agent steps per collected and per evaluation episode (0 = env.episode_length, "
                           "500 at repeat 2; a shorter one makes eval/return a partial-episode return)")
   replay_capacity: int = _f(0, "replay frames per seed (0 = every frame of the run, the paper's setting)")
@@ -98,11 +103,14 @@ class TrainConfig:
     for name in positive:
       if getattr(self, name) <= 0:
         raise ValueError(f"config.{name} must be > 0, got {getattr(self, name)}")
-    for name in ("prefill_episodes", "episode_steps", "replay_capacity"):
+    for name in ("prefill_episodes", "episode_steps", "replay_capacity", "collect_steps"):
       if getattr(self, name) < 0:
         raise ValueError(f"config.{name} must be >= 0, got {getattr(self, name)}")
     if self.prefill_episodes == 0:
       raise ValueError("config.prefill_episodes must be >= 1: updates sample from the replay")
+    if self.collect_steps and self.replay_capacity % self.envs_per_seed:
+      raise ValueError(f"config.replay_capacity {self.replay_capacity} must be a multiple of "
+                       f"envs_per_seed {self.envs_per_seed} with collect_steps (one ring per env)")
     if self.video_dir and self.distractor != "natural":
       raise ValueError(f"config.video_dir ({self.video_dir!r}) is only used with distractor "
                        f"'natural', not {self.distractor!r}")
@@ -138,29 +146,66 @@ class TrainConfig:
     """Agent steps per collected episode."""
     return self.episode_steps or env_episode_length
 
+  @property
+  def streaming(self) -> bool:
+    """Envs run on across iterations (`collect_steps` > 0) instead of K whole episodes each."""
+    return self.collect_steps > 0
+
   def frames_per_iteration(self, env_episode_length: int) -> int:
-    """Replay frames written per seed per iteration (K episodes of L steps plus their first frames)."""
+    """Replay frames written per seed per iteration (K episodes of L steps plus their first frames;
+    streaming: K x collect_steps)."""
+    if self.streaming:
+      return self.envs_per_seed * self.collect_steps
     return self.envs_per_seed * (self.episode_len(env_episode_length) + 1)
 
   def env_steps_per_iteration(self, env_episode_length: int) -> int:
-    return self.envs_per_seed * self.episode_len(env_episode_length) * self.action_repeat
+    """Env steps per seed per iteration (streaming: the mean, as 1 tick in L + 1 is a reset)."""
+    L = self.episode_len(env_episode_length)
+    if self.streaming:
+      return round(self.envs_per_seed * self.collect_steps * self.action_repeat * L / (L + 1))
+    return self.envs_per_seed * L * self.action_repeat
 
   def prefill_rounds(self) -> int:
     """Rounds of K parallel random episodes that make up at least `prefill_episodes` episodes."""
     return math.ceil(self.prefill_episodes / self.envs_per_seed)
 
+  def prefill_ticks(self, env_episode_length: int) -> int:
+    """Streaming: ticks per env of the random prefill (its first frame included), so that the K
+    envs write at least `prefill_episodes` episodes' frames between them."""
+    L = self.episode_len(env_episode_length)
+    return math.ceil(self.prefill_episodes * (L + 1) / self.envs_per_seed)
+
+  def stream_env_steps(self, ticks: int, env_episode_length: int) -> int:
+    """Streaming: env steps per seed after `ticks` ticks per env from the first frame (one tick
+    in L + 1 is an episode's first frame, which takes no step; no episode ends early)."""
+    L = self.episode_len(env_episode_length)
+    return self.envs_per_seed * self.action_repeat * (ticks - math.ceil(ticks / (L + 1)))
+
   def prefill_env_steps(self, env_episode_length: int) -> int:
+    if self.streaming:
+      return self.stream_env_steps(self.prefill_ticks(env_episode_length), env_episode_length)
     return self.prefill_rounds() * self.env_steps_per_iteration(env_episode_length)
 
   def num_iterations(self, env_episode_length: int) -> int:
     """Training iterations (updates + one collection round) after the prefill; at least 1."""
     left = self.env_steps - self.prefill_env_steps(env_episode_length)
-    return max(1, math.ceil(left / self.env_steps_per_iteration(env_episode_length)))
+    n = max(1, math.ceil(left / self.env_steps_per_iteration(env_episode_length)))
+    if self.streaming:   # exactly: the fewest iterations whose steps reach env_steps
+      p, c = self.prefill_ticks(env_episode_length), self.collect_steps
+      steps = lambda k: self.stream_env_steps(p + k * c, env_episode_length)
+      while n > 1 and steps(n - 1) >= self.env_steps:
+        n -= 1
+      while steps(n) < self.env_steps:
+        n += 1
+    return n
 
   def capacity(self, env_episode_length: int) -> int:
     """Replay capacity in frames per seed: `replay_capacity`, or every frame the run will write."""
     if self.replay_capacity:
       return self.replay_capacity
+    if self.streaming:
+      ticks = self.prefill_ticks(env_episode_length) + self.num_iterations(env_episode_length) * self.collect_steps
+      return self.envs_per_seed * ticks
     rounds = self.prefill_rounds() + self.num_iterations(env_episode_length)
     return rounds * self.frames_per_iteration(env_episode_length)
 

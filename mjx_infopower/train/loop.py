@@ -254,7 +254,9 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
           ev = _evaluate(cfg, eval_v, state, logdir, main)
           m.update(ev)
           last.update({k: float(np.mean(v)) for k, v in ev.items()})
-        last["train/return"] = float(np.mean(m["train/return"]))
+        train_return = float(np.mean(m["train/return"]))   # NaN: no episode ended (collect_steps)
+        if np.isfinite(train_return) or not cfg.streaming:
+          last["train/return"] = train_return
         for rec in _records(cfg, host["env_steps"], it, m, timing):
           logger and logger.write(rec)
         if bar is not None:

@@ -138,14 +138,15 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
   replay_bytes = _nbytes(shapes.replay)
   frame_bytes = replay_bytes // shapes.replay.obs.shape[0]
   pixels = cfg.image_size * cfg.image_size * 3
-  rollout_frames = (cfg.envs_per_seed + cfg.eval_episodes) * (episode_len + 1)
+  rollout_frames = cfg.frames_per_iteration(episode_len) + cfg.eval_episodes * (episode_len + 1)
   rollout_act = rollout_frames * pixels * (1 + 4)
   return Estimate(state_bytes=state_bytes, replay_bytes=replay_bytes,
                   activation_bytes=int(EARLY_SHARE * update_activation_bytes(cfg)) + rollout_act,
                   frame_bytes=frame_bytes,
                   seeds_per_device=math.ceil(cfg.seeds / num_devices),
                   shared_bytes=_nbytes(shared) if shared is not None else 0,
-                  min_capacity=max(cfg.envs_per_seed * (episode_len + 1), cfg.seq_len))
+                  min_capacity=(cfg.envs_per_seed * max(cfg.prefill_ticks(episode_len), cfg.collect_steps, cfg.seq_len)
+                                if cfg.streaming else max(cfg.envs_per_seed * (episode_len + 1), cfg.seq_len)))
 
 
 def _seeds(n: int) -> str:

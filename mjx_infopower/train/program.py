@@ -6,7 +6,10 @@
   episodes").
 - `iteration_fn(state) -> (state, metrics)`: `updates_per_iter` updates on batches sampled from the
   replay (model learning + behaviour learning inside `agent.update`), then one episode per env with
-  the current exploring policy ("Environment interaction"), inserted into the replay.
+  the current exploring policy ("Environment interaction"), inserted into the replay. With
+  `collect_steps` > 0 the K envs instead run on across iterations (`RunState.stream`), each
+  `collect_steps` ticks per iteration into its own ring of the replay (replay.py's streams), and
+  `train/return` is the mean return of the episodes that ended in the iteration (NaN if none did).
 - `eval_fn(state) -> metrics`: deterministic policy on `eval_env` (the test split of the videos),
   mean episodic return, the behavioural-similarity metric and the frames of episode 0.
 
@@ -46,6 +49,8 @@ class RunState:
   iteration: jax.Array        # int32 []: iterations done
   env_steps: jax.Array        # int32 []: env (physics-control) steps taken, prefill included
   level: jax.Array            # int32 []: distractor level of this seed (traced, see set_level)
+  stream: Any = None          # collect_steps > 0: the K envs' states, actor carries, last actions
+                              # and running returns, [K, ...] (rollout.stream); None otherwise
 
 
 # config.per_seed names -> TrainState field names of the agent (docs/INTERFACES.md: traced leaves)
@@ -145,19 +150,37 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
   steps_per_iter = cfg.env_steps_per_iteration(env.episode_length)
   if L > env.episode_length:
     raise ValueError(f"episode_steps {L} exceeds the env's episode length {env.episode_length}")
-  if K * (L + 1) > capacity:
-    raise ValueError(f"replay capacity {capacity} frames is smaller than one iteration's "
-                     f"{K * (L + 1)} frames (envs_per_seed x (episode steps + 1))")
-  prefill_frames = cfg.prefill_rounds() * K * (L + 1)
-  if min(prefill_frames, capacity) < cfg.seq_len:
-    raise ValueError(f"seq_len {cfg.seq_len} is longer than the {min(prefill_frames, capacity)} "
-                     "frames the prefill leaves in the replay")
+  streaming = cfg.streaming
+  if streaming:   # one ring of capacity / K frames per env; every env writes collect_steps a time
+    P = cfg.prefill_ticks(env.episode_length)
+    if cfg.collect_steps > capacity // K or P > capacity // K:
+      raise ValueError(f"replay capacity {capacity} frames holds {capacity // K} per env, fewer than "
+                       f"one iteration's collect_steps {cfg.collect_steps} or the prefill's {P}")
+    if min(P, capacity // K) < cfg.seq_len:
+      raise ValueError(f"seq_len {cfg.seq_len} is longer than the {min(P, capacity // K)} frames per "
+                       "env the prefill leaves in the replay")
+  else:
+    if K * (L + 1) > capacity:
+      raise ValueError(f"replay capacity {capacity} frames is smaller than one iteration's "
+                       f"{K * (L + 1)} frames (envs_per_seed x (episode steps + 1))")
+    prefill_frames = cfg.prefill_rounds() * K * (L + 1)
+    if min(prefill_frames, capacity) < cfg.seq_len:
+      raise ValueError(f"seq_len {cfg.seq_len} is longer than the {min(prefill_frames, capacity)} "
+                       "frames the prefill leaves in the replay")
 
   def collect(act_fn, carry0, rng, level):
     """K episodes in parallel -> (replay rows [K*(L+1), ...], mean episodic return)."""
     traj = jax.vmap(lambda k: rollout_lib.rollout(env, act_fn, carry0, k, L, level))(jax.random.split(rng, K))
     rows = {k: traj[k].reshape(K * (L + 1), *traj[k].shape[2:]) for k in replay.FIELDS}
     return rows, traj["reward"].sum(axis=1).mean()
+
+  def collect_stream(st, act_fn, rng, n_ticks):
+    """The K envs' next n_ticks ticks -> (stream, replay rows [K, n_ticks, ...], mean return of the
+    episodes that ended, NaN if none, env steps)."""
+    st, traj, finished, steps = jax.vmap(
+        lambda s, k: rollout_lib.stream(env, act_fn, s, k, n_ticks, L, cfg.action_repeat))(st, jax.random.split(rng, K))
+    ret = jnp.nansum(finished) / jnp.sum(~jnp.isnan(finished))    # 0 / 0: NaN when none ended
+    return st, {k: traj[k] for k in replay.FIELDS}, ret, jnp.sum(steps).astype(jnp.int32)
 
   def random_act(carry, obs, prev_action, first, key):
     del obs, prev_action, first
@@ -168,6 +191,15 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
     level = jnp.asarray(hparams.pop("level", cfg.level), jnp.int32)
     k_agent, k_prefill, k_state = jax.random.split(rng, 3)
     ts = apply_hparams(agent.init(k_agent), hparams)
+    if streaming:   # K envs from their first frames, then random actions for the prefill's ticks
+      k_start, k_run = jax.random.split(k_prefill)
+      st, first_rows = jax.vmap(lambda k: rollout_lib.stream_start(env, k, agent.init_carry(), level))(
+          jax.random.split(k_start, K))
+      st, rows, _, steps = collect_stream(st, random_act, k_run, P - 1)
+      rows = {k: jnp.concatenate([first_rows[k][:, None], rows[k]], 1) for k in replay.FIELDS}
+      buf = replay.insert(replay.init(capacity, obs_shape, A, streams=K), rows)
+      return RunState(agent=ts, replay=buf, rng=k_state, iteration=jnp.zeros((), jnp.int32),
+                      env_steps=steps, level=level, stream=st)
     buf = replay.init(capacity, obs_shape, A)
 
     def prefill(buf, key):
@@ -189,18 +221,22 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
     return ts, {k: jnp.mean(v) for k, v in ms.items()}
 
   def run_collect(state: RunState, ts, k_col):
+    """(state with the new frames inserted and env steps counted, mean training return)."""
     def explore_act(carry, obs, prev_action, first, key):
       return agent.act(ts.params, carry, obs, prev_action, first, key, explore=True)
-    return collect(explore_act, agent.init_carry(), k_col, state.level)
+    if streaming:
+      st, rows, train_return, steps = collect_stream(state.stream, explore_act, k_col, cfg.collect_steps)
+    else:
+      st, steps = None, steps_per_iter
+      rows, train_return = collect(explore_act, agent.init_carry(), k_col, state.level)
+    return state.replace(replay=replay.insert(state.replay, rows), stream=st,
+                         env_steps=state.env_steps + steps), train_return
 
   def iteration_fn(state: RunState):
     rng, k_upd, k_col = jax.random.split(state.rng, 3)
     ts, metrics = run_updates(state, k_upd)
-    rows, train_return = run_collect(state, ts, k_col)
-    metrics["train/return"] = train_return
-    new = state.replace(agent=ts, replay=replay.insert(state.replay, rows), rng=rng,
-                        iteration=state.iteration + 1, env_steps=state.env_steps + steps_per_iter)
-    return new, metrics
+    new, metrics["train/return"] = run_collect(state, ts, k_col)
+    return new.replace(agent=ts, rng=rng, iteration=state.iteration + 1), metrics
 
   def eval_fn(state: RunState):
     return evaluate.evaluate(cfg, eval_env, agent, state.agent.params,
@@ -213,10 +249,8 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
 
   def collect_fn(state: RunState):
     rng, k_col = jax.random.split(state.rng)
-    rows, train_return = run_collect(state, state.agent, k_col)
-    new = state.replace(replay=replay.insert(state.replay, rows), rng=rng,
-                        env_steps=state.env_steps + steps_per_iter)
-    return new, {"train/return": train_return}
+    new, train_return = run_collect(state, state.agent, k_col)
+    return new.replace(rng=rng), {"train/return": train_return}
 
   return {"init": init_fn, "iteration": iteration_fn, "eval": eval_fn, "updates": updates_fn,
           "collect": collect_fn}

@@ -1,8 +1,13 @@
-"""One episode of interaction as a `lax.scan`: reset, then exactly L env steps, in replay layout.
+"""Interaction as a `lax.scan`, in replay layout: whole episodes (`rollout`) or a continuing stream.
 
-Used for the random prefill, for collection with the exploring policy and for evaluation. The
-trainer never relies on the env's auto-reset: each episode starts from `env.reset` (docs/INTERFACES.md).
+`rollout`: reset, then exactly L env steps. Used for the random prefill, for collection with the
+exploring policy and for evaluation; each episode starts from `env.reset` (docs/INTERFACES.md).
 Cost: L env steps (each `action_repeat` physics steps and one render) plus L `act` calls.
+
+`stream` (config `collect_steps`): an env that runs on across calls, n ticks a call. A tick is one
+`env.step`; the tick after an episode's L-th step is the env's own auto-reset, which writes the
+next episode's first frame (reward 0, action ignored, `first`), so the frames are the same rows
+as `rollout`'s: an episode is its first frame and L steps, L + 1 ticks, at the same cost per tick.
 """
 
 from __future__ import annotations
@@ -11,6 +16,48 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+
+
+def frame(s, action) -> dict:
+  """The replay row of env state `s` reached by `action`, with the simulator state after it."""
+  return dict(obs=s.obs, action=action, reward=jnp.asarray(s.reward, jnp.float32),
+              first=jnp.asarray(s.info["first"], bool), qpos=s.info["qpos"], qvel=s.info["qvel"])
+
+
+def stream_start(env, rng, carry0, level) -> tuple[dict, dict]:
+  """(stream, row): a new episode's reset state as a stream (see `stream`) and its first row."""
+  s = env.reset(rng, level=level)
+  a0 = jnp.zeros((env.action_size,), jnp.float32)
+  row = frame(s, a0)
+  row["reward"], row["first"] = jnp.zeros_like(row["reward"]), jnp.ones_like(row["first"])
+  return {"env": s, "carry": carry0, "action": a0, "ep_return": jnp.zeros((), jnp.float32),
+          "t": jnp.zeros((), jnp.int32)}, row
+
+
+def stream(env, act_fn: Callable, st: dict, rng, n_ticks: int, episode_len: int, action_repeat: int):
+  """`n_ticks` ticks of a continuing env -> (stream, rows [n_ticks, ...], finished, env_steps).
+
+  `st`: the env state, `act_fn`'s carry, the action of the current frame's row, the current
+  episode's return and agent steps so far (from `stream_start`, then from the last call). An
+  episode ends after `episode_len` agent steps (or when the env says done): the next tick is the
+  env's auto-reset. `finished` [n_ticks]: the return of the episode that ended at that tick, NaN
+  elsewhere; `env_steps`: the control steps taken (`action_repeat` per tick that was not a reset).
+  """
+  def tick(c, key):
+    s, acarry, prev_a = c["env"], c["carry"], c["action"]
+    ended = (s.done > 0) | (c["t"] >= episode_len)
+    s = s.replace(done=jnp.where(ended, jnp.ones_like(s.done), s.done))   # the env resets next
+    acarry, action = act_fn(acarry, s.obs, prev_a, s.info["first"], key)
+    action = jnp.where(ended, 0.0, jnp.clip(action, -1.0, 1.0))         # a reset ignores it
+    s = env.step(s, action)
+    out = (frame(s, action), jnp.where(ended, c["ep_return"], jnp.nan))
+    return {"env": s, "carry": acarry, "action": action,
+            "ep_return": jnp.where(ended, 0.0, c["ep_return"] + s.reward),
+            "t": jnp.where(ended, 0, c["t"] + 1)}, out
+
+  st, (rows, finished) = jax.lax.scan(tick, st, jax.random.split(rng, n_ticks))
+  resets = jnp.sum(rows["first"].astype(jnp.int32))
+  return st, rows, finished, (n_ticks - resets) * action_repeat
 
 
 def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
@@ -22,10 +69,6 @@ def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
   k_reset, k_run = jax.random.split(rng)
   s0 = env.reset(k_reset, level=level)          # level: traced distractor level (ignored without one)
   a0 = jnp.zeros((env.action_size,), jnp.float32)
-
-  def frame(s, action):
-    return dict(obs=s.obs, action=action, reward=jnp.asarray(s.reward, jnp.float32),
-                first=jnp.asarray(s.info["first"], bool), qpos=s.info["qpos"], qvel=s.info["qvel"])
 
   def step(c, key):
     s, acarry, prev_a = c
