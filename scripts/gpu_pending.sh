@@ -4,7 +4,8 @@
 # table and kernel tests, issue 3's agent; 4, 5 = issue 4's throughput at 1 and 8 seeds; 6 = the
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
 # collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
-# conv, conv_in_align, and the 8-seed hoisted scan gradients) with
+# conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
+# throughput, --collect-steps, at 1 and 8 seeds) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -177,5 +178,22 @@ case "${1:-1}" in
   timeout 130 $A --hoist 1 --align 64 --conv-in-align 8 --out "$OUT/agent_bf16_u15_h1_a64_c8.json"
   timeout 130 $A --no-single --hoist 0 --align 0,64 --out "$OUT/agent_bf16_u15_h0_align.json"
   timeout 40 python3 scripts/bench_matmul.py --dtypes bfloat16 --out "$OUT/matmul.json"
+  ;;
+11)
+  # The streaming schedule (forty-third session, --collect-steps): 16 walker envs per seed run on
+  # across iterations, 31 ticks each, then the paper's 100 updates: its ratio and its policy
+  # refresh (every ~990 env steps), with 31 sequential agent steps of collection per iteration
+  # instead of 500. Prediction (H100, the forty-second session's times): one seed 100 x 10.1 ms
+  # updates + ~0.4 s collection (B = 16, latency-bound at ~12 ms an agent step) = ~1.4 s per
+  # iteration, 1,008 iterations = ~24 min, + 101 evaluations x 5.5 s = ~33 min per 1M: the
+  # one-seed target missed by ~10%, by the evaluations (every 10k steps: 101, where the
+  # 16-episode schedule's 16k iterations gave 63). 8 seeds: 100 x 51.9 ms + ~0.45 s = ~5.6 s,
+  # ~95 min + 101 x 6.4 s = ~105 min.
+  timeout 280 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
+    --distractor natural --repeats 3 --set envs_per_seed=16 --set collect_steps=31 \
+    --set "$FAST" --out "$OUT/train_stream_s1.json"
+  timeout 290 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
+    --distractor natural --repeats 2 --set envs_per_seed=16 --set collect_steps=31 \
+    --set "$FAST" --out "$OUT/train_stream_s8.json"
   ;;
 esac
