@@ -25,12 +25,14 @@ from mjx_infopower.train import logs  # noqa: E402
 
 def share(rows: list[dict], free_nats: float, windows: list[int]) -> list[tuple]:
   """[(lo, hi, mean KL, share of iterations above free_nats, mean of loss/kl_above_free_nats or
-  None)] over the rows with `loss/kl` whose env_steps lie in [lo, hi)."""
+  None)] over the rows with `loss/kl` whose env_steps lie in [lo, hi); a window without such rows
+  (NaN, NaN, None), so every window keeps its column."""
   train = [r for r in rows if r.get("loss/kl") is not None]
   out = []
   for lo, hi in zip(windows[:-1], windows[1:]):
     sel = [r for r in train if lo <= r["env_steps"] < hi]
     if not sel:
+      out.append((lo, hi, float("nan"), float("nan"), None))
       continue
     kl = np.array([r["loss/kl"] for r in sel], np.float64)
     upd = [r["loss/kl_above_free_nats"] for r in sel if r.get("loss/kl_above_free_nats") is not None]
@@ -70,7 +72,7 @@ def main(argv=None):
     else:
       p.error(f"{path}: variant {variant!r} is not one of {sorted(agent_config.VARIANTS)}; give --free-nats")
     step, ret = last_eval(rows)
-    cells = [f"{kl:.3f} / {s:.2f}" + (f" ({u:.2f} of updates)" if u is not None else "")
+    cells = [("-" if np.isnan(kl) else f"{kl:.3f} / {s:.2f}") + (f" ({u:.2f} of updates)" if u is not None else "")
              for _, _, kl, s, u in share(rows, free, windows)]
     print(f"| {path.split('/')[-1].replace('_metrics.jsonl.gz', '')} | {variant} | {ret:.0f} at "
           f"{step // 1000}k | " + " | ".join(cells) + " |")
