@@ -201,6 +201,12 @@ def test_streaming_envs_run_on_across_iterations():
                state, jax.tree.map(np.asarray, one))
   with pytest.raises(ValueError, match="multiple of envs_per_seed 2"):
     _cfg(envs_per_seed=2, collect_steps=4, replay_capacity=33)
+  # one env streaming: the replay's single ring, 7 prefill ticks then 4 a time
+  cfg1 = _cfg(seeds=1, collect_steps=4)
+  init1, iter1, _ = _program(cfg1)
+  s1, _ = jax.jit(iter1)(jax.jit(init1)(jax.random.PRNGKey(0)))
+  assert s1.replay.streams == 1 and int(s1.replay.written) == 2 * 7 + 4
+  np.testing.assert_array_equal(np.asarray(s1.replay.first[:18]), np.arange(18) % 7 == 0)
 
 
 def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets():

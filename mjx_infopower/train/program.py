@@ -182,6 +182,10 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
     ret = jnp.nansum(finished) / jnp.sum(~jnp.isnan(finished))    # 0 / 0: NaN when none ended
     return st, {k: traj[k] for k in replay.FIELDS}, ret, jnp.sum(steps).astype(jnp.int32)
 
+  def stream_rows(rows):
+    """[K, n, ...] rows as replay.insert takes them: [n, ...] for its single ring when K = 1."""
+    return {k: v[0] for k, v in rows.items()} if K == 1 else rows
+
   def random_act(carry, obs, prev_action, first, key):
     del obs, prev_action, first
     return carry, jax.random.uniform(key, (A,), jnp.float32, -1.0, 1.0)
@@ -197,7 +201,7 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
           jax.random.split(k_start, K))
       st, rows, _, steps = collect_stream(st, random_act, k_run, P - 1)
       rows = {k: jnp.concatenate([first_rows[k][:, None], rows[k]], 1) for k in replay.FIELDS}
-      buf = replay.insert(replay.init(capacity, obs_shape, A, streams=K), rows)
+      buf = replay.insert(replay.init(capacity, obs_shape, A, streams=K), stream_rows(rows))
       return RunState(agent=ts, replay=buf, rng=k_state, iteration=jnp.zeros((), jnp.int32),
                       env_steps=steps, level=level, stream=st)
     buf = replay.init(capacity, obs_shape, A)
@@ -226,6 +230,7 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
       return agent.act(ts.params, carry, obs, prev_action, first, key, explore=True)
     if streaming:
       st, rows, train_return, steps = collect_stream(state.stream, explore_act, k_col, cfg.collect_steps)
+      rows = stream_rows(rows)
     else:
       st, steps = None, steps_per_iter
       rows, train_return = collect(explore_act, agent.init_carry(), k_col, state.level)
