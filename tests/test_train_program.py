@@ -209,9 +209,11 @@ def test_streaming_envs_run_on_across_iterations():
   np.testing.assert_array_equal(np.asarray(s1.replay.first[:18]), np.arange(18) % 7 == 0)
 
 
-def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets():
+def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets(tmp_path):
+  """...and a checkpoint of the stream round-trips: its MJX data has zero-size arrays (cartpole's
+  `act`), which orbax cannot save; they are left out and rebuilt from the abstract state."""
   from mjx_infopower import envs
-  from mjx_infopower.train import rollout
+  from mjx_infopower.train import checkpoint, rollout
   env = envs.make("cartpole-balance", image_size=16)
   L, A = 4, env.action_size
 
@@ -234,3 +236,10 @@ def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets():
   assert int(steps) == (L + 1) * 2 and int(st["t"]) == 1
   np.testing.assert_allclose(float(finished[L]), float(want["reward"].sum()), rtol=1e-5)
   assert np.isnan(np.asarray(finished)[np.arange(L + 2) != L]).all()
+  assert any(x.size == 0 for x in jax.tree.leaves(st))
+  path = checkpoint.save(str(tmp_path), st, 1, 0, config.load("debug"), 1)
+  back = checkpoint.restore(path, jax.eval_shape(lambda: st))
+  assert jax.tree.structure(back) == jax.tree.structure(st)
+  for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(st)):
+    assert a.shape == b.shape and a.dtype == b.dtype, (a.shape, b.shape, a.dtype, b.dtype)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

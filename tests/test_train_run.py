@@ -10,8 +10,6 @@ import subprocess
 import sys
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 import pytest
 
 from mjx_infopower.train import checkpoint
@@ -379,17 +377,3 @@ def test_cpu_limit_is_host_ram_shared_by_the_meshs_devices(tmp_path, monkeypatch
   small.write_text("max\n")                              # cgroup v2: no limit
   assert memory.device_limit_bytes(cfg)[0] == ram
 
-
-def test_checkpoint_round_trips_an_env_state_with_zero_size_arrays(tmp_path):
-  """A streaming run's state holds its envs' MJX data, whose zero-size arrays (cartpole's `act`)
-  orbax cannot save: they are left out and rebuilt from the abstract state on restore."""
-  from mjx_infopower import envs
-  env = envs.make("cartpole-balance", image_size=8)
-  state = {"env": jax.jit(env.reset)(jax.random.PRNGKey(0)), "x": jnp.arange(3.0)}
-  assert any(x.size == 0 for x in jax.tree.leaves(state))
-  path = checkpoint.save(str(tmp_path), state, 1, 0, config.load("debug"), 1)
-  back = checkpoint.restore(path, jax.eval_shape(lambda: state))
-  assert jax.tree.structure(back) == jax.tree.structure(state)
-  for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(state)):
-    assert a.shape == b.shape and a.dtype == b.dtype, (a.shape, b.shape, a.dtype, b.dtype)
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
