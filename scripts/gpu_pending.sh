@@ -5,7 +5,7 @@
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
 # collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
 # conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
-# throughput, --collect-steps, at 1 and 8 seeds) with
+# throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -195,5 +195,19 @@ case "${1:-1}" in
   timeout 290 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
     --distractor natural --repeats 2 --set envs_per_seed=16 --set collect_steps=31 \
     --set "$FAST" --out "$OUT/train_stream_s8.json"
+  ;;
+12)
+  # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of
+  # agents.VARIANTS at one seed (no vmap) and at 8 seeds, in the fastest settings (bf16 + unroll 15
+  # + hoist; the alignments are GPU defaults); float32 and 4 / 16 seeds in a later call.
+  # Prediction (H200: nwj 8.5 ms one seed, 45 ms 8 seeds; an H100 ~1.15x slower): infopower-nce,
+  # -nopolicy, c-dreamer, nongenerative-dreamer and inverse-only within 15% of infopower-nwj (the
+  # same encoder, RSSM and behaviour learning; the bounds and heads are small), dreamer 1.5-2.5x
+  # slower (its decoder's transposed convs on 2,500 frames).
+  V=infopower-nwj,infopower-nce,infopower-nwj-nopolicy,dreamer,c-dreamer,nongenerative-dreamer,inverse-only
+  timeout 280 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 0 --unroll 15 \
+    --hoist 1 --iters 30 --no-flops --out "$OUT/agent_variants_bf16_s1.json"
+  timeout 290 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 8 --no-single \
+    --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_variants_bf16_s8.json"
   ;;
 esac
