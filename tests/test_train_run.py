@@ -289,7 +289,8 @@ def test_memory_estimate_counts_the_replicated_videos_once_per_device():
 
 def test_memory_suggestions_fit_and_are_the_largest():
   """The seed count and capacity a refusal names fit when estimated again, and one more does not
-  (the replay's write counter, not a frame, is part of its bytes)."""
+  (the replay's write counter, not a frame, is part of its bytes); streaming, the capacity is a
+  multiple of the envs per seed (one ring each) and one more ring's worth does not fit."""
   import random
   from types import SimpleNamespace
   from mjx_infopower.train import memory
@@ -307,8 +308,10 @@ def test_memory_suggestions_fit_and_are_the_largest():
     limit = rng.randint(1, int(e.per_device / memory.HEADROOM))
     if e.per_device <= memory.HEADROOM * limit:
       continue
+    k, streaming = rng.choice([1, 3, 16]), rng.random() < 0.5   # streaming: one ring per env
     with pytest.raises(MemoryError) as err:
-      memory.check(SimpleNamespace(seeds=spd * devices), e, limit, "t", devices)
+      memory.check(SimpleNamespace(seeds=spd * devices, streaming=streaming, envs_per_seed=k), e,
+                   limit, "t", devices)
     msg = str(err.value)
     if "--seeds " in msg:
       seeds = int(msg.split("--seeds ")[1].split()[0].rstrip(";"))
@@ -317,8 +320,9 @@ def test_memory_suggestions_fit_and_are_the_largest():
       assert est(e.replay_bytes // frame, seeds // devices + 1).per_device > memory.HEADROOM * limit
     if "--replay-capacity " in msg:
       cap = int(msg.split("--replay-capacity ")[1].split()[0])
-      assert cap >= 50
-      assert est(cap, spd).per_device <= memory.HEADROOM * limit < est(cap + 1, spd).per_device
+      step = k if streaming else 1
+      assert cap >= 50 and cap % step == 0
+      assert est(cap, spd).per_device <= memory.HEADROOM * limit < est(cap + step, spd).per_device
 
 
 def test_activation_estimate_follows_the_encoder():

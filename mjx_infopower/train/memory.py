@@ -171,6 +171,8 @@ def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int,
   capacity = est.replay_bytes // est.frame_bytes
   fixed = est.per_seed - capacity * est.frame_bytes   # all but the frames (the replay's counter too)
   max_capacity = int((per_seed_budget - fixed) // est.frame_bytes) if per_seed_budget > fixed else 0
+  if cfg.streaming:   # one ring per env: the capacity must divide into envs_per_seed rings
+    max_capacity -= max_capacity % cfg.envs_per_seed
   seeds_text = f"--seeds {max_seeds}" if max_seeds > 0 else "none"
   cap_text = (f"--replay-capacity {max_capacity} frames" if max_capacity >= est.min_capacity else
               f"none (the smallest replay this config accepts is {est.min_capacity} frames: shrink the "
