@@ -210,8 +210,9 @@ def test_streaming_envs_run_on_across_iterations():
 
 
 def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets(tmp_path):
-  """...and a checkpoint of the stream round-trips: its MJX data has zero-size arrays (cartpole's
-  `act`), which orbax cannot save; they are left out and rebuilt from the abstract state."""
+  """MJX cartpole streamed tick by tick writes a rollout's rows, then the auto-reset's first
+  frame; and a checkpoint of the stream round-trips: its MJX data has zero-size arrays (cartpole's
+  `act`), which orbax cannot save, so they are left out and rebuilt from the abstract state."""
   from mjx_infopower import envs
   from mjx_infopower.train import checkpoint, rollout
   env = envs.make("cartpole-balance", image_size=16)
