@@ -1,5 +1,5 @@
 """Seeds sharded over 2 forced CPU devices give the per-seed results of the unsharded run
-(in a subprocess: XLA_FLAGS must be set before jax starts); the replicated videos reuse the env's
+(in a subprocess: XLA_FLAGS must be set before jax starts), whole episodes and streaming envs; the replicated videos reuse the env's
 buffer on its device; the compiled programs hold no collectives (each device runs its own seeds).
 
 Integer / uint8 / bool leaves (replay frames, counters, RNG keys, first flags) are bitwise equal;
@@ -10,6 +10,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SCRIPT = r"""
@@ -19,7 +21,7 @@ from tests.test_train_fakes import FakeAgent, FakeEnv
 assert len(jax.devices()) == 2, jax.devices()
 cfg = config.load("debug", image_size=8, env_steps=60, episode_steps=0, prefill_episodes=2,
                   updates_per_iter=3, batch_size=2, seq_len=4, sim_points=5, seeds=4,
-                  per_seed={"c0": [1.0, 2.0, 3.0, 4.0]})
+                  per_seed={"c0": [1.0, 2.0, 3.0, 4.0]}, **STREAMING)
 init_fn, iteration_fn, eval_fn = program.make_train(cfg, FakeEnv(), FakeEnv(), FakeAgent())
 keys, hp = program.seed_keys(cfg), program.per_seed_hparams(cfg)
 
@@ -86,11 +88,13 @@ print("NO_COLLECTIVES")
 """
 
 
-def test_sharded_equals_unsharded():
+@pytest.mark.parametrize("streaming", [{}, {"envs_per_seed": 2, "collect_steps": 4}],
+                         ids=["episodes", "streaming"])
+def test_sharded_equals_unsharded(streaming):
   env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu",
          "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"}
-  r = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True,
-                     text=True, timeout=600)
+  r = subprocess.run([sys.executable, "-c", f"STREAMING = {streaming!r}\n" + SCRIPT], cwd=ROOT,
+                     env=env, capture_output=True, text=True, timeout=600)
   assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-4000:])
   assert "INTS_EXACT True" in r.stdout, r.stdout
   assert "NO_COLLECTIVES" in r.stdout, r.stdout
