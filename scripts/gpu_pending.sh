@@ -39,6 +39,11 @@ kernel_tests_rest() {
   kernel_tests "$1" "fused_renderer_matches_xla_every_feature"; }
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }
+# walker_train LIMIT SEEDS REPEATS OUT [--set KEY=VALUE ...]: issue 4's training-program throughput
+# (bench_train.py) on walker-walk, infopower-nwj, natural distractors, in $FAST, to $OUT/OUT
+walker_train() { local limit=$1 seeds=$2 repeats=$3 out=$4; shift 4
+  timeout "$limit" python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds "$seeds" \
+    --distractor natural --repeats "$repeats" "$@" --set "$FAST" --out "$OUT/$out"; }
 case "${1:-1}" in
 1)
   # What the twenty-fifth to twenty-seventh sessions' part 1 left (measured: cartpole at 8192,
@@ -83,17 +88,13 @@ case "${1:-1}" in
   # Prediction (H200): updates 100 x 8.5 ms = 0.85 s, collection 500 agent steps x 12 ms = 6 s
   # (walker's physics latency, the thirty-sixth session's B=1 row), so ~7 s per iteration and
   # ~115 min per 1M env steps: the 30 min target missed, collection ~85% of the time.
-  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
-    --distractor natural --repeats 2 --set "$FAST" \
-    --out "$OUT/train_fast_s1.json"
+  walker_train 560 1 2 train_fast_s1.json
   ;;
 5)
   # 4 at 8 seeds. Prediction (H200): updates 100 x 45 ms = 4.5 s, collection ~6 s (B=8 is as
   # latency-bound as B=4), ~10.5 s per iteration, ~175 min per 1M for the 8 seeds together: the
   # 90 min target missed (9 is the K = 16 schedule).
-  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
-    --distractor natural --repeats 2 --set "$FAST" \
-    --out "$OUT/train_fast_s8.json"
+  walker_train 560 8 2 train_fast_s8.json
   ;;
 6)
   # The one-seed update (issue 3's 100 updates/s target: 83.7 at best, bf16 + unroll 15, H100).
@@ -138,9 +139,7 @@ case "${1:-1}" in
   # Measured (H200, forty-first session, --repeats 1 under a 370 s limit): updates 15.05 s,
   # collection 6.25 s (22.1 min per 1M without evaluation); the call ended while the eval program
   # compiled, so its time (predicted 5-7 s per one-episode evaluation) is what this part still owes.
-  timeout 560 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
-    --distractor natural --repeats 2 --set envs_per_seed=16 --set updates_per_iter=1600 \
-    --set "$FAST" --out "$OUT/train_fast_s1_k16.json"
+  walker_train 560 1 2 train_fast_s1_k16.json --set envs_per_seed=16 --set updates_per_iter=1600
   ;;
 9)
   # 8 at 8 seeds: issue 4's 8-seed target (<= 90 min per 1M env steps each). Prediction (H200,
@@ -148,9 +147,7 @@ case "${1:-1}" in
   # collection 500 agent steps x ~15 ms = 7.5 s (B = 128, latency-bound like B = 64's 13.0 ms),
   # ~80 s per 16,000 env steps a seed, so 62.5 iterations = 75-95 min per 1M: the target met or
   # missed narrowly; updates ~90% of the time. (H100: ~1.2x the update time.)
-  timeout 580 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
-    --distractor natural --repeats 1 --set envs_per_seed=16 --set updates_per_iter=1600 \
-    --set "$FAST" --out "$OUT/train_fast_s8_k16.json"
+  walker_train 580 8 1 train_fast_s8_k16.json --set envs_per_seed=16 --set updates_per_iter=1600
   ;;
 10)
   # After the thirty-seventh session's call (H200): the hoisted scan gradients took one seed's bf16 update
@@ -189,12 +186,8 @@ case "${1:-1}" in
   # one-seed target missed by ~10%, by the evaluations (every 10k steps: 101, where the
   # 16-episode schedule's 16k iterations gave 63). 8 seeds: 100 x 51.9 ms + ~0.45 s = ~5.6 s,
   # ~95 min + 101 x 6.4 s = ~105 min.
-  timeout 280 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 1 \
-    --distractor natural --repeats 3 --set envs_per_seed=16 --set collect_steps=31 \
-    --set "$FAST" --out "$OUT/train_stream_s1.json"
-  timeout 290 python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds 8 \
-    --distractor natural --repeats 2 --set envs_per_seed=16 --set collect_steps=31 \
-    --set "$FAST" --out "$OUT/train_stream_s8.json"
+  walker_train 280 1 3 train_stream_s1.json --set envs_per_seed=16 --set collect_steps=31
+  walker_train 290 8 2 train_stream_s8.json --set envs_per_seed=16 --set collect_steps=31
   ;;
 12)
   # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of
