@@ -24,12 +24,18 @@ def frame(s, action) -> dict:
               first=jnp.asarray(s.info["first"], bool), qpos=s.info["qpos"], qvel=s.info["qvel"])
 
 
-def stream_start(env, rng, carry0, level) -> tuple[dict, dict]:
-  """(stream, row): a new episode's reset state as a stream (see `stream`) and its first row."""
-  s = env.reset(rng, level=level)
+def first_frame(env, s) -> tuple[jax.Array, dict]:
+  """(zero action, replay row) of reset state `s`: an episode's first frame, reward 0, `first`."""
   a0 = jnp.zeros((env.action_size,), jnp.float32)
   row = frame(s, a0)
   row["reward"], row["first"] = jnp.zeros_like(row["reward"]), jnp.ones_like(row["first"])
+  return a0, row
+
+
+def stream_start(env, rng, carry0, level) -> tuple[dict, dict]:
+  """(stream, row): a new episode's reset state as a stream (see `stream`) and its first row."""
+  s = env.reset(rng, level=level)
+  a0, row = first_frame(env, s)
   return {"env": s, "carry": carry0, "action": a0, "ep_return": jnp.zeros((), jnp.float32),
           "t": jnp.zeros((), jnp.int32)}, row
 
@@ -68,7 +74,7 @@ def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
   """
   k_reset, k_run = jax.random.split(rng)
   s0 = env.reset(k_reset, level=level)          # level: traced distractor level (ignored without one)
-  a0 = jnp.zeros((env.action_size,), jnp.float32)
+  a0, start = first_frame(env, s0)
 
   def step(c, key):
     s, acarry, prev_a = c
@@ -78,9 +84,6 @@ def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:
     return (s, acarry, action), frame(s, action)
 
   _, traj = jax.lax.scan(step, (s0, carry0, a0), jax.random.split(k_run, n_steps))
-  start = frame(s0, a0)
-  start["reward"] = jnp.zeros_like(start["reward"])
-  start["first"] = jnp.ones_like(start["first"])
   traj = jax.tree.map(lambda x0, xs: jnp.concatenate([x0[None], xs], 0), start, traj)
   assert traj["obs"].shape[0] == n_steps + 1, traj["obs"].shape
   return traj
