@@ -69,7 +69,13 @@ def all_finite(tree):
 OBS_METRIC = {"nwj": "loss/nwj", "nce": "loss/nce", "ba": "loss/recon"}
 
 
-@pytest.mark.parametrize("variant", sorted(agents.VARIANTS))
+# infopower-nce (c-dreamer's bound + infopower-nwj's empowerment) and nongenerative-dreamer
+# (infopower-nwj's bound, c-dreamer's lack of empowerment) combine the others' parts: `make test-slow`.
+COMBINED_VARIANTS = ("infopower-nce", "nongenerative-dreamer")
+
+
+@pytest.mark.parametrize("variant", [pytest.param(v, marks=pytest.mark.slow) if v in COMBINED_VARIANTS else v
+                                     for v in sorted(agents.VARIANTS)])
 def test_every_variant_inits_updates_acts(variant):
   agent, update, act = compiled(variant)
   cfg = agent.config

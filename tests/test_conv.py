@@ -70,7 +70,7 @@ def test_space_to_depth_conv_matches_nn_conv_under_vmap(hw, c, o):
 
 
 @pytest.mark.parametrize("hw,c,o,stride,transpose,in_align", [
-    ((31, 31), 4, 6, (2, 2), False, 0), ((9, 8), 2, 5, (1, 2), False, 0),
+    ((31, 31), 4, 6, (2, 2), False, 0), pytest.param((9, 8), 2, 5, (1, 2), False, 0, marks=pytest.mark.slow),
     ((5, 3), 3, 2, (2, 1), True, 0), ((13, 13), 3, 4, (2, 2), False, 8)])
 def test_seedloop_conv_matches_nn_conv_under_nested_vmap(hw, c, o, stride, transpose, in_align):
   """seedloop_conv's vmap rules (a loop over per-seed weights; shared weights folded into the

@@ -11,6 +11,8 @@ probe_repr = script_module.load("probe_repr")
 TASK = "cartpole-balance"   # the debug preset's
 
 
+# Both `make test-slow` (48 s in CI's suite): a diagnostic script's, not the package's.
+@pytest.mark.slow
 def test_policy_probe_reads_each_seed_of_an_export(tmp_path):
   cfg = config.load("debug", seeds=2)
   data, env = probe_repr.collect(TASK, 3, 20, None, 0)
@@ -32,6 +34,7 @@ def test_policy_probe_reads_each_seed_of_an_export(tmp_path):
     probe_repr.probe_policy(str(tmp_path), "latest", "walker-walk", data, env, mask)
 
 
+@pytest.mark.slow
 def test_policy_of_another_task_is_refused_before_collecting(tmp_path, monkeypatch, capsys):
   cfg = config.load("debug", seeds=1)
   env = program.make_env(cfg, "train")        # the agent's action size; no frames needed

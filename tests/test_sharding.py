@@ -88,7 +88,8 @@ print("NO_COLLECTIVES")
 """
 
 
-@pytest.mark.parametrize("streaming", [{}, {"envs_per_seed": 2, "collect_steps": 4}],
+# the streaming case runs with `make test-slow` (the same sharding of a bigger RunState)
+@pytest.mark.parametrize("streaming", [{}, pytest.param({"envs_per_seed": 2, "collect_steps": 4}, marks=pytest.mark.slow)],
                          ids=["episodes", "streaming"])
 def test_sharded_equals_unsharded(streaming):
   env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu",

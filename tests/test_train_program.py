@@ -209,6 +209,9 @@ def test_streaming_envs_run_on_across_iterations():
   np.testing.assert_array_equal(np.asarray(s1.replay.first[:18]), np.arange(18) % 7 == 0)
 
 
+# `make test-slow` (49 s in CI's suite): the fakes above check the stream's logic; this, the
+# rows of a real MJX env and a checkpoint of its data.
+@pytest.mark.slow
 def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets(tmp_path):
   """MJX cartpole streamed tick by tick writes a rollout's rows, then the auto-reset's first
   frame; and a checkpoint of the stream round-trips: its MJX data has zero-size arrays (cartpole's
