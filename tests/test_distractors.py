@@ -479,3 +479,53 @@ def test_agent_videos_with_real_env(tmp_path):
     again, _ = agent.load("cartpole-balance", size=16, frames=3, num_videos=2, split="all",
                           cache_dir=str(tmp_path))  # cache hit: no recompilation
     np.testing.assert_array_equal(vids, again)
+
+
+# ---- both splits in one bank (one env running training and evaluation episodes) ----------------
+
+def _play(dist, key, split, steps=12):
+    """(state after init, videos [steps], frames [steps]) of one env playing `steps` agent steps."""
+    s = dist.init(key, split=split) if split is not None else dist.init(key)
+
+    def body(s, k):
+        s = dist.advance(s, k)
+        return s, (s.video, dist.frame(s))
+    return s, jax.lax.scan(body, s, jax.random.split(key, steps))[1]
+
+
+def test_two_splits_play_each_split_exactly_as_its_own_distractor():
+    # Weight groups in both splits (the natural mix's form): each split of the joined bank draws
+    # exactly what its one-split Distractor draws from the same key, at init and at every switch.
+    train = playback.Distractor(_bank(V=5, F=6, size=4, seed=0), weights=[1, 1, 1, 2, 2], switch_every=2)
+    test = playback.Distractor(_bank(V=3, F=6, size=4, seed=1), weights=[1, 1, 3], switch_every=2)
+    both = playback.TwoSplitDistractor(train, test)
+    assert both.num_train == 5 and both.num_videos == 8 and both.names == train.names + test.names
+    np.testing.assert_array_equal(both.videos, np.concatenate([train.videos, test.videos]))
+    keys = jax.random.split(jax.random.key(0), 32)
+    play = jax.jit(jax.vmap(lambda k, s: _play(both, k, s)))
+    for split, alone, offset in ((0, train, 0), (1, test, 5)):
+        s, (videos, frames) = play(keys, jnp.full(32, split))
+        s1, (videos1, frames1) = jax.jit(jax.vmap(lambda k: _play(alone, k, None)))(keys)
+        np.testing.assert_array_equal(s.video, s1.video + offset)
+        np.testing.assert_array_equal(s.frame, s1.frame)
+        np.testing.assert_array_equal(videos, videos1 + offset)
+        np.testing.assert_array_equal(frames, frames1)
+        np.testing.assert_array_equal(both.split_of(s), np.full(32, split))
+        assert len(np.unique(videos)) == alone.num_videos          # the switches do switch
+    # mixed splits in one vmap: each env stays in its own
+    split = jnp.arange(32) % 2
+    s, (videos, _) = play(keys, split)
+    np.testing.assert_array_equal(np.asarray(videos) >= 5, np.broadcast_to((np.asarray(split) == 1)[:, None], videos.shape))
+
+
+def test_two_splits_from_make_and_their_errors():
+    kw = dict(image_size=8, num_videos=10, frames=4, test_fraction=0.3, seed=3)
+    train, test = (distractors.make("procedural", split=s, **kw) for s in ("train", "test"))
+    both = distractors.make("procedural", split="train+test", **kw)
+    assert isinstance(both, distractors.TwoSplitDistractor) and both.num_train == train.num_videos == 7
+    np.testing.assert_array_equal(both.videos, np.concatenate([train.videos, test.videos]))
+    assert both.names == train.names + test.names and both.with_videos(both.videos).num_train == 7
+    with pytest.raises(ValueError, match="train\\+test"):
+        train.init(jax.random.key(0), split=1)
+    with pytest.raises(ValueError, match="num_frames"):
+        playback.TwoSplitDistractor(train, distractors.make("procedural", split="test", **{**kw, "frames": 5}))

@@ -273,6 +273,27 @@ def test_distractor_is_composited_where_background():
   assert clean_env.constants() == {} and clean_env.with_constants({}).distractor is None
 
 
+def test_train_and_test_videos_in_one_env_keep_each_env_in_its_split():
+  """split="train+test": `reset(rng, split=...)` picks each env's videos; its auto-reset keeps
+  them (one vmapped step can run training and evaluation episodes side by side). Playback's
+  switches keep them too: tests/test_distractors.py."""
+  env = envs.make("cartpole-balance_sparse", image_size=SIZE, distractor="procedural", split="train+test",
+                  distractor_options={"num_videos": 10, "frames": 4})
+  n_train = env.distractor.num_train
+  keys = jax.random.split(jax.random.PRNGKey(2), 8)
+  split = jnp.arange(8) % 2
+
+  def run(keys, split):
+    s0 = jax.vmap(env.reset)(keys, None, split)
+    return s0, jax.vmap(env.physics_step)(s0.replace(done=jnp.ones(8)), jnp.zeros((8, 1)))   # auto-reset
+
+  states = compiled(run, keys, split)(keys, split)
+  assert np.asarray(states[1].info["first"]).all()
+  for s in states:
+    np.testing.assert_array_equal(np.asarray(s.info["distractor"].video) >= n_train, np.asarray(split) == 1)
+  assert n_train == 8
+
+
 @on_rollouts_worker("quadruped-walk")
 def test_quadruped_initial_height_is_dm_controls():
   """Our analytic non-contacting height == dm_control's 1 cm search, same orientations."""

@@ -19,11 +19,13 @@ import numpy as np
 
 from mjx_infopower.distractors import convert, procedural, video_files
 from mjx_infopower.distractors.playback import (  # noqa: F401  (re-exported types)
-    LEVEL_WINDOWS_AT_64, SWITCH_EVERY, Distractor, DistractorState, window_mask, window_sizes)
+    LEVEL_WINDOWS_AT_64, SWITCH_EVERY, Distractor, DistractorState, TwoSplitDistractor, window_mask,
+    window_sizes)
 
 KINDS = ("natural", "procedural", "agent", "shifted-agent")
 DEFAULT_PROCEDURAL_VIDEOS = 50  # train + test; 40/10 at the default test_fraction
 DEFAULT_AGENT_VIDEOS = 6        # train + test recordings of the task's own morphology
+TWO_SPLITS = "train+test"       # `make(split=...)`: both splits in one bank, picked per env
 
 
 def default_ground_plane_alpha(task: str) -> float:
@@ -75,7 +77,9 @@ def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: 
         procedural videos.
       level: default distractor level 1, 2, 3 (windows 32, 40, 64 px at 64x64; Table 1).
       grayscale: grey videos (3 equal channels), the Kinetics setting of Table 2.
-      split: "train", "test" or "all"; the split is deterministic in `seed`.
+      split: "train", "test" or "all"; the split is deterministic in `seed`. "train+test": both
+        splits in one bank (a `TwoSplitDistractor`), the split picked per env by
+        `init(rng, split=0 | 1)` (train | test) and kept by playback and auto-reset.
       seed: seeds the procedural videos, the agent recordings and the split permutation.
       num_videos: procedural videos in total (default 50), or the first N files of video_dir.
       frames: F, frames per video (truncated or looped).
@@ -92,6 +96,14 @@ def make(kind: str, image_size: int = 64, task: str = "walker-walk", video_dir: 
     if kind not in KINDS:
         raise ValueError(f"unknown distractor kind {kind!r}; choose one of {KINDS} "
                          "(or distractor=None in envs.make for none)")
+    if split == TWO_SPLITS:
+        kw = dict(image_size=image_size, task=task, video_dir=video_dir, level=level, grayscale=grayscale,
+                  seed=seed, num_videos=num_videos, frames=frames, test_fraction=test_fraction,
+                  switch_every=switch_every, ground_plane_alpha=ground_plane_alpha,
+                  agent_fraction=agent_fraction, num_agent_videos=num_agent_videos,
+                  agent_shift=agent_shift, cache_dir=cache_dir, skip_unreadable=skip_unreadable,
+                  agent_env=agent_env)
+        return TwoSplitDistractor(make(kind, split="train", **kw), make(kind, split="test", **kw))
     if not isinstance(image_size, (int, np.integer)) or image_size < 1:
         raise ValueError(f"image_size must be a positive int, got {image_size!r}")
     if level not in (1, 2, 3):

@@ -125,10 +125,18 @@ class Distractor:
         return out
 
     # -- playback --------------------------------------------------------------------------
-    def _pick(self, rng, exclude=None):
+    def split_of(self, dstate: DistractorState):
+        """The split a state's video belongs to: None here (one split); see TwoSplitDistractor."""
+        del dstate
+        return None
+
+    def _pick(self, rng, exclude=None, split=None):
         """Random (video, start frame < start_frames) from the weights. At a switch (`exclude`,
         the current video) the new video is another one of the current video's weight group
         when the drawn group is that group and it has others, so each video keeps its weight."""
+        if split is not None:
+            raise ValueError(f"{self!r} holds one split; a per-env split needs "
+                             "distractors.make(..., split='train+test')")
         k_video, k_frame = jax.random.split(rng)
         logits = jnp.log(self.weights)
         index = jnp.arange(self.num_videos)
@@ -145,9 +153,10 @@ class Distractor:
         frame = jax.random.randint(k_frame, (), 0, self.start_frames, dtype=jnp.int32)
         return video, frame
 
-    def init(self, rng, level=None) -> DistractorState:
-        """Random video and start frame; `level` (int or traced) overrides the default level."""
-        video, frame = self._pick(rng)
+    def init(self, rng, level=None, split=None) -> DistractorState:
+        """Random video and start frame; `level` (int or traced) overrides the default level;
+        `split` (0 train, 1 test; int or traced) only for a TwoSplitDistractor."""
+        video, frame = self._pick(rng, split=split)
         level = self.level if level is None else level
         return DistractorState(video=video, frame=frame, steps=jnp.zeros((), jnp.int32),
                                level=jnp.asarray(level, jnp.int32))
@@ -157,7 +166,7 @@ class Distractor:
         and start frame every `switch_every` steps (50 in the paper)."""
         steps = dstate.steps + 1
         switch = steps >= self.switch_every
-        new_video, new_frame = self._pick(rng, exclude=dstate.video)
+        new_video, new_frame = self._pick(rng, exclude=dstate.video, split=self.split_of(dstate))
         return dstate.replace(
             video=jnp.where(switch, new_video, dstate.video),
             frame=jnp.where(switch, new_frame, (dstate.frame + 1) % self.num_frames),
@@ -193,3 +202,57 @@ class Distractor:
         w = w.astype(jnp.uint16)[..., None]
         out = (w * bg.astype(jnp.uint16) + (256 - w) * rgb.astype(jnp.uint16) + 128) >> 8
         return out.astype(jnp.uint8)
+
+
+class TwoSplitDistractor(Distractor):
+    """The train and the test videos in one bank, the split chosen per environment at `init`
+    (`split` 0: train, 1: test), so that one env, one vmapped step, can run training and
+    evaluation episodes side by side (evaluation uses the test split: paper appendix).
+
+    `DistractorState.video` indexes the joined bank `[train videos, test videos]`; a video below
+    `num_train` is a train video. So a switch (`advance`) and an env's auto-reset (which passes
+    `split_of(old state)`) stay in the split the env started in, with no extra state field, and
+    each split draws its videos with its own weights, exactly as its one-split Distractor does.
+    """
+
+    def __init__(self, train: Distractor, test: Distractor):
+        for name in ("num_frames", "image_size", "level", "ground_plane_alpha", "switch_every", "kind"):
+            if getattr(train, name) != getattr(test, name):
+                raise ValueError(f"train and test distractors differ in {name}: "
+                                 f"{getattr(train, name)!r} != {getattr(test, name)!r}")
+        if isinstance(train, TwoSplitDistractor) or isinstance(test, TwoSplitDistractor):
+            raise ValueError("the splits of a TwoSplitDistractor must be one-split Distractors")
+        self.kind = train.kind
+        self.num_train = train.num_videos
+        self.num_videos = train.num_videos + test.num_videos
+        self.num_frames, self.image_size = train.num_frames, train.image_size
+        self.videos = jnp.concatenate([train.videos, test.videos])  # uint8 [V_train + V_test, F, S, S, 3]
+        self.level, self.ground_plane_alpha = train.level, train.ground_plane_alpha
+        self.switch_every, self.start_frames = train.switch_every, train.start_frames
+        self.names = tuple(train.names) + tuple(test.names)
+        # The splits' sampling alone (weights, groups); their video arrays are dropped, so the
+        # bank is on the device once.
+        self._splits = []
+        for d in (train, test):
+            d = copy.copy(d)
+            d.videos = None
+            self._splits.append(d)
+
+    def __repr__(self):
+        return (f"TwoSplitDistractor(kind={self.kind!r}, videos={tuple(self.videos.shape)} "
+                f"(train {self.num_train}), level={self.level}, "
+                f"ground_plane_alpha={self.ground_plane_alpha}, switch_every={self.switch_every})")
+
+    def split_of(self, dstate: DistractorState) -> jax.Array:
+        """int32 []: 0 for a train video, 1 for a test video."""
+        return (dstate.video >= self.num_train).astype(jnp.int32)
+
+    def _pick(self, rng, exclude=None, split=None):
+        """Each split's own pick (the same key; one of them is kept) in the joined indices."""
+        split = jnp.asarray(0 if split is None else split, jnp.int32)
+        train, test = self._splits
+        v0, f0 = train._pick(rng, exclude=exclude)        # pylint: disable=protected-access
+        v1, f1 = test._pick(rng, exclude=None if exclude is None else exclude - self.num_train)  # pylint: disable=protected-access
+        is_test = split == 1
+        return (jnp.where(is_test, v1 + self.num_train, v0).astype(jnp.int32),
+                jnp.where(is_test, f1, f0).astype(jnp.int32))

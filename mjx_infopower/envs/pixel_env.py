@@ -79,7 +79,8 @@ class EnvConfig:
   render_kernel_unroll: bool | None = None  # "fused": inline every primitive in the kernel (None:
                                    # on a GPU for scenes of <= 16 primitives, so not quadruped's
                                    # 23); False rolls them (smaller for Triton to compile)
-  split: str = "train"             # distractor video split: "train" | "test" | "all"
+  split: str = "train"             # distractor video split: "train" | "test" | "all" | "train+test"
+                                   # (both; `reset(rng, split=0 | 1)` picks one per env)
   seed: int = 0                    # seeds the distractor videos and their split
   distractor_options: tuple = ()   # extra (key, value) pairs for distractors.make
   time_limit: bool = True          # done=1 after the 1000-control-step episode; False for brax's
@@ -206,10 +207,12 @@ class PixelEnv:
       return frame["rgb"]
     return self._distractor.composite(dstate, frame["rgb"], frame["segmentation"], self._renderer.floor_geom_ids)
 
-  def reset(self, rng: jax.Array, level=None) -> State:
+  def reset(self, rng: jax.Array, level=None, split=None) -> State:
     """Start an episode: random initial state, random distractor video/frame; one render.
 
-    `level` (optional, may be traced) overrides the distractor level for this env.
+    `level` (optional, may be traced) overrides the distractor level for this env. `split`
+    (optional, may be traced; 0 train, 1 test) picks this env's videos when the env was made with
+    `split="train+test"`; its auto-resets keep it. Without a distractor it changes nothing.
     """
     k_init, k_spare, k_dist, k_next = jax.random.split(rng, 4)
     if self._task.spec.settle_steps:
@@ -229,7 +232,7 @@ class PixelEnv:
       info["spare_ok"] = jnp.ones((), bool)
     dstate = None
     if self._distractor is not None:
-      dstate = self._distractor.init(k_dist, level=level)
+      dstate = self._distractor.init(k_dist, level=level, split=split)
       info["distractor"] = dstate
     _, metrics = self._task.reward(data, jnp.zeros(self.action_size))
     metrics = jax.tree.map(jnp.zeros_like, metrics)
@@ -284,7 +287,8 @@ class PixelEnv:
     if self._distractor is not None:
       old = state.info["distractor"]
       dstate = jax.tree.map(lambda a, b: jnp.where(new_episode, a, b),
-                            self._distractor.init(k_dist, level=old.level), self._distractor.advance(old, k_adv))
+                            self._distractor.init(k_dist, level=old.level, split=self._distractor.split_of(old)),
+                            self._distractor.advance(old, k_adv))
       info["distractor"] = dstate
     return State(data=data, obs=state.obs, reward=reward.astype(jnp.float32),
                  done=done.astype(jnp.float32), metrics=metrics, info=info)
