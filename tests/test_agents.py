@@ -69,9 +69,10 @@ def all_finite(tree):
 OBS_METRIC = {"nwj": "loss/nwj", "nce": "loss/nce", "ba": "loss/recon"}
 
 
-# infopower-nce (c-dreamer's bound + infopower-nwj's empowerment) and nongenerative-dreamer
-# (infopower-nwj's bound, c-dreamer's lack of empowerment) combine the others' parts: `make test-slow`.
-COMBINED_VARIANTS = ("infopower-nce", "nongenerative-dreamer")
+# infopower-nce (c-dreamer's bound + infopower-nwj's empowerment), nongenerative-dreamer
+# (infopower-nwj's bound, c-dreamer's lack of empowerment) and infopower-nwj-nopolicy
+# (infopower-nwj's model, c-dreamer's bonus-free behaviour) combine the others' parts: `make test-slow`.
+COMBINED_VARIANTS = ("infopower-nce", "nongenerative-dreamer", "infopower-nwj-nopolicy")
 
 
 @pytest.mark.parametrize("variant", [pytest.param(v, marks=pytest.mark.slow) if v in COMBINED_VARIANTS else v
