@@ -485,7 +485,7 @@ def test_agent_videos_with_real_env(tmp_path):
 
 def _play(dist, key, split, steps=12):
     """(state after init, videos [steps], frames [steps]) of one env playing `steps` agent steps."""
-    s = dist.init(key, split=split) if split is not None else dist.init(key)
+    s = dist.init(key, split=split)
 
     def body(s, k):
         s = dist.advance(s, k)
@@ -527,5 +527,7 @@ def test_two_splits_from_make_and_their_errors():
     assert both.names == train.names + test.names and both.with_videos(both.videos).num_train == 7
     with pytest.raises(ValueError, match="train\\+test"):
         train.init(jax.random.key(0), split=1)
+    with pytest.raises(ValueError, match="unknown split 'tran'.*train\\+test"):
+        distractors.make("procedural", split="tran", **kw)
     with pytest.raises(ValueError, match="num_frames"):
         playback.TwoSplitDistractor(train, distractors.make("procedural", split="test", **{**kw, "frames": 5}))

@@ -57,7 +57,8 @@ def split_indices(n: int, split: str, test_fraction: float, seed: int) -> np.nda
     """Indices of `split` among n items already sorted by name: a seeded permutation, the
     first round(n * test_fraction) of it are test (the paper holds out 50 of 250 videos)."""
     if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
+        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS} "
+                         "(or 'train+test' in distractors.make: both in one bank)")
     if not 0.0 <= test_fraction < 1.0:
         raise ValueError(f"test_fraction must be in [0, 1), got {test_fraction}")
     if split == "all":
