@@ -7,7 +7,8 @@ then per 1000 env steps 100 updates + one 500-agent-step episode).
 
 Sizes are flags (TrainConfig fields via --set KEY=VALUE, e.g. --set batch_size=8). Compilation is
 excluded (one warm-up call each); every timing blocks until ready. The projection includes the
-evaluations (`eval_every`, `eval_episodes`; `--no-eval` leaves them out). The paper reports about 4 hours
+evaluations (`eval_every`, `eval_episodes`; `--no-eval` leaves them out; with `--set
+eval_in_stream=true` their episodes run inside `collect`, and each costs its start and finish). The paper reports about 4 hours
 per seed per 1M env steps on one V100 (appendix, implementation details).
 """
 
@@ -58,7 +59,7 @@ def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
   are timed (`evaluated` False, the projection without evaluations): the eval program compiles
   last, and a call cut by its limit then still keeps the two main phases (the forty-first
   session's one-seed H200 call ended in that compile with nothing written)."""
-  env, eval_env = program.make_env(cfg, "train"), program.make_env(cfg, "test")
+  env, eval_env = program.make_env(cfg, program.collect_split(cfg)), program.make_env(cfg, "test")
   agent = program.make_agent(cfg, env)
   # the programs as `mjx-infopower train` builds them: the distractor videos an input, not a constant
   consts, ph = program.make_phases_with_constants(cfg, env, eval_env, agent)
@@ -71,18 +72,40 @@ def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
   print(f"seeds {cfg.seeds}, {cfg.task} {cfg.variant} {cfg.distractor}:", flush=True)
   state, t_upd, first_upd = _time(jit("updates", donate=True), state, repeats, "updates")
   state, t_col, first_col = _time(jit("collect", donate=True), state, repeats, "collect")
-  row = lambda t_eval, first_eval, evaluated: _row(cfg, env, mesh, t_upd, t_col, t_eval,
-                                                   first_upd, first_col, first_eval, evaluated)
+  row = lambda t_eval, first_eval, evaluated, t_drain=0.0: _row(
+      cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval, evaluated, t_drain)
   unevaluated = row(0.0, 0.0, False)
   if not with_eval:
     return unevaluated
   if on_partial is not None:
     on_partial(unevaluated)
+  if cfg.eval_in_stream:
+    return row(*_time_stream_eval(jit, state, repeats), True)
   _, t_eval, first_eval = _time(jit("eval"), state, repeats, "eval", returns_state=False)
   return row(t_eval, first_eval, True)
 
 
-def _row(cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval, evaluated):
+def _time_stream_eval(jit, state, repeats):
+  """eval_in_stream: (start + finish s per evaluation, their first calls' s, drain s). The
+  episodes themselves run inside `collect` (timed with the eval envs in it); the drain, ticking the
+  eval envs alone through a whole episode here, happens once, at the end of a run."""
+  progs = {k: jit(f"eval_{k}", donate=True) for k in ("start", "drain", "finish")}
+  times = {k: [] for k in progs}
+  for _ in range(repeats + 1):
+    for name, fn in progs.items():
+      t0 = time.perf_counter()
+      out = jax.block_until_ready(fn(state))
+      times[name].append(time.perf_counter() - t0)
+      state = out[0] if name == "finish" else out
+  med = {k: float(np.median(v[1:])) for k, v in times.items()}
+  print(f"  eval in the stream: start {med['start']:.3f} s, finish {med['finish']:.3f} s, drain "
+        f"{med['drain']:.3f} s (medians of {repeats}; first calls "
+        f"{sum(v[0] for v in times.values()):.1f} s)", flush=True)
+  return med["start"] + med["finish"], times["start"][0] + times["finish"][0], med["drain"]
+
+
+def _row(cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval, evaluated,
+         t_drain=0.0):
   L = env.episode_length
   env_steps_it = cfg.env_steps_per_iteration(L)            # per seed
   iters = cfg.num_iterations(L)
@@ -92,7 +115,7 @@ def _row(cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval,
   # collect, a slight over-estimate), plus the evaluations (at 0, every eval_every env steps, end)
   # (streaming, collect_steps > 0: the prefill's ticks per env in units of one collection's)
   prefill = cfg.prefill_ticks(L) / cfg.collect_steps if cfg.streaming else cfg.prefill_rounds()
-  total_s = iters * (t_upd + t_col) + prefill * t_col + evals * t_eval
+  total_s = iters * (t_upd + t_col) + prefill * t_col + evals * t_eval + t_drain
   return {
       "task": cfg.task, "variant": cfg.variant, "distractor": cfg.distractor, "seeds": cfg.seeds,
       "devices": int(mesh.devices.size), "platform": jax.devices()[0].platform,
@@ -104,8 +127,9 @@ def _row(cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval,
       "updates_per_s_total": cfg.updates_per_iter * cfg.seeds / t_upd,
       "collect_fraction": t_col / (t_col + t_upd),
       "eval_s_per_call": t_eval, "evals": evals, "evaluated": evaluated,
+      "eval_in_stream": cfg.eval_in_stream, "eval_drain_s": t_drain,
       "first_call_s": {"updates": first_upd, "collect": first_col, "eval": first_eval},
-      "eval_fraction": evals * t_eval / total_s,
+      "eval_fraction": (evals * t_eval + t_drain) / total_s,
       "env_steps": cfg.env_steps, "iterations": iters,
       "projected_minutes": total_s / 60,
       "projected_minutes_for_1M_env_steps": total_s / 60 * 1_000_000 / cfg.env_steps,

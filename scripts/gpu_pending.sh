@@ -5,7 +5,8 @@
 # one-seed bf16 update's trace, attributed; 7 = the rest of issue 2 after 1; 8 = 4 with 16 episodes
 # collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
 # conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
-# throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate) with
+# throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
+# one seed with and without --eval-in-stream) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -188,6 +189,17 @@ case "${1:-1}" in
   # ~95 min + 101 x 6.4 s = ~105 min.
   walker_train 280 1 3 train_stream_s1.json --set envs_per_seed=16 --set collect_steps=31
   walker_train 290 8 2 train_stream_s8.json --set envs_per_seed=16 --set collect_steps=31
+  ;;
+13)
+  # 11's one-seed row with the evaluations in the stream (forty-fifth session, --eval-in-stream:
+  # train/stream_eval.py), beside the row without, on the same machine. Prediction (H100): the
+  # collect program with 2 more envs (2 groups x 1 episode) in its vmapped step, +0-5% (the tick is
+  # launch-bound); each evaluation costs its start (one reset) and finish (latents of 501 frames
+  # + sim), ~0.1-0.3 s together, against ~5.5 s for the program of its own; one drain of ~6 s at
+  # the end: 1M in ~24-25 min instead of ~33, the one-seed target met.
+  walker_train 280 1 3 train_stream_s1.json --set envs_per_seed=16 --set collect_steps=31
+  walker_train 290 1 3 train_stream_s1_evalin.json --set envs_per_seed=16 --set collect_steps=31 \
+    --set eval_in_stream=true
   ;;
 12)
   # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of

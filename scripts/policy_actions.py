@@ -41,7 +41,7 @@ def main(argv=None) -> int:
   cfg = eval_cli.run_config(path, meta)
   if not 0 <= args.seed_index < cfg.seeds:
     p.error(f"--seed-index {args.seed_index} is out of range: the run has {cfg.seeds} seed(s)")
-  env = program.make_env(cfg, "train")
+  env = program.make_env(cfg, program.collect_split(cfg))
   agent = program.make_agent(cfg, env)
   state = eval_cli.restore_policy(path, cfg, env, program.make_env(cfg, "test"), agent,
                                   sharding.make_mesh(cfg.seeds))

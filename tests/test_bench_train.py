@@ -46,3 +46,16 @@ def test_a_call_cut_in_the_eval_phase_keeps_the_other_phases(fakes, tmp_path, mo
   assert not row["evaluated"] and row["evals"] == 0
   assert row["updates_s_per_iteration"] > 0 and row["collect_s_per_iteration"] > 0
   assert row["projected_minutes_for_1M_env_steps"] > 0
+
+
+def test_evaluations_in_the_stream_cost_their_start_finish_and_one_drain(fakes, tmp_path):
+  out = tmp_path / "r.json"
+  bench_train.main(ARGS + ["--set", "envs_per_seed=2", "--set", "collect_steps=4",
+                           "--set", "eval_in_stream=true", "--out", str(out)])
+  (row,) = json.loads(out.read_text())["results"]
+  assert row["eval_in_stream"] and row["eval_s_per_call"] > 0 and row["eval_drain_s"] > 0
+  prefill = 7 / 4      # the prefill's ticks per env (2 episodes of 7 frames over 2 envs) per collect
+  expect = (row["iterations"] * (row["updates_s_per_iteration"] + row["collect_s_per_iteration"])
+            + prefill * row["collect_s_per_iteration"] + row["evals"] * row["eval_s_per_call"]
+            + row["eval_drain_s"]) / 60
+  assert row["projected_minutes"] == pytest.approx(expect)

@@ -22,18 +22,25 @@ assert len(jax.devices()) == 2, jax.devices()
 cfg = config.load("debug", image_size=8, env_steps=60, episode_steps=0, prefill_episodes=2,
                   updates_per_iter=3, batch_size=2, seq_len=4, sim_points=5, seeds=4,
                   per_seed={"c0": [1.0, 2.0, 3.0, 4.0]}, **STREAMING)
-init_fn, iteration_fn, eval_fn = program.make_train(cfg, FakeEnv(), FakeEnv(), FakeAgent())
+phases = program.make_phases(cfg, FakeEnv(), FakeEnv(), FakeAgent())
+init_fn, iteration_fn, eval_fn = phases["init"], phases["iteration"], phases["eval"]
 keys, hp = program.seed_keys(cfg), program.per_seed_hparams(cfg)
 
-def run(init, it, ev, keys, hp):
+def run(init, it, ev, keys, hp, wrap):
   s = init(keys, hp)
+  if cfg.eval_in_stream:   # an evaluation in the stream across both iterations, then finished
+    s = wrap(phases["eval_start"])(s)
   ms = []
   for _ in range(2):
     s, m = it(s)
     ms.append(m)
+  if cfg.eval_in_stream:
+    s, out = wrap(phases["eval_finish"])(wrap(phases["eval_drain"])(s))
+    return jax.tree.map(np.asarray, (s, ms, out))
   return jax.tree.map(np.asarray, (s, ms, ev(s)))
 
-plain = run(jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(iteration_fn)), jax.jit(jax.vmap(eval_fn)), keys, hp)
+plain = run(jax.jit(jax.vmap(init_fn)), jax.jit(jax.vmap(iteration_fn)), jax.jit(jax.vmap(eval_fn)), keys, hp,
+            lambda f: jax.jit(jax.vmap(f)))
 mesh = sharding.make_mesh(cfg.seeds)
 assert mesh.devices.size == 2
 sh = sharding.seed_sharding(mesh)
@@ -55,7 +62,8 @@ it = sharding.jit_seeds(iteration_fn, mesh, donate=True)
 s0 = sharding.jit_seeds(init_fn, mesh)(sharding.put(keys, sh), sharding.put(hp, sh))
 assert len(s0.replay.obs.sharding.device_set) == 2, s0.replay.obs.sharding
 assert s0.replay.obs.addressable_shards[0].data.shape[0] == 2
-sharded = run(lambda k, h: s0, it, sharding.jit_seeds(eval_fn, mesh), None, None)
+sharded = run(lambda k, h: s0, it, sharding.jit_seeds(eval_fn, mesh), None, None,
+              lambda f: sharding.jit_seeds(f, mesh))
 flat_a, flat_b = jax.tree.leaves(plain), jax.tree.leaves(sharded)
 assert len(flat_a) == len(flat_b)
 worst = max(float(np.max(np.abs(a.astype(np.float64) - b.astype(np.float64)))) if a.size else 0.0
@@ -88,9 +96,13 @@ print("NO_COLLECTIVES")
 """
 
 
-# the streaming case runs with `make test-slow` (the same sharding of a bigger RunState)
-@pytest.mark.parametrize("streaming", [{}, pytest.param({"envs_per_seed": 2, "collect_steps": 4}, marks=pytest.mark.slow)],
-                         ids=["episodes", "streaming"])
+# the streaming cases run with `make test-slow` (the same sharding of a bigger RunState)
+STREAM = {"envs_per_seed": 2, "collect_steps": 4}
+
+
+@pytest.mark.parametrize("streaming", [{}, pytest.param(STREAM, marks=pytest.mark.slow),
+                                       pytest.param({**STREAM, "eval_in_stream": True}, marks=pytest.mark.slow)],
+                         ids=["episodes", "streaming", "eval-in-stream"])
 def test_sharded_equals_unsharded(streaming):
   env = {**os.environ, "PYTHONPATH": ROOT, "JAX_PLATFORMS": "cpu",
          "XLA_FLAGS": os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"}

@@ -23,8 +23,9 @@ class FakeState:
 class FakeEnv:
   """A point mass on a line drawn as a bright column; reward = closeness to the centre."""
 
-  def __init__(self, image_size=8, episode_length=6, action_size=2, background=None):
+  def __init__(self, image_size=8, episode_length=6, action_size=2, background=None, test=False):
     self.image_size = image_size
+    self.test = test          # every episode on the "test split" (see reset)
     self.episode_length = episode_length
     self.action_size = action_size
     self.mj_model = None
@@ -42,22 +43,25 @@ class FakeEnv:
       out.background = constants["background"]
     return out
 
-  def _obs(self, data, level):
+  def _obs(self, data, level, split):
     cols = jnp.arange(self.image_size)
     x = (jnp.tanh(data[0]) + 1) / 2 * (self.image_size - 1)
     col = jnp.clip(255 - 60 * jnp.abs(cols - x), 0, 255)
     img = jnp.broadcast_to(col[None, :, None], (self.image_size, self.image_size, 3))
     if self.background is not None:
       img = jnp.maximum(img, self.background.astype(jnp.float32) / 2)
-    return (img * (level / 3.0)).astype(jnp.uint8)
+    return jnp.minimum(img * (level / 3.0) + 40.0 * split, 255.0).astype(jnp.uint8)
 
-  def reset(self, rng, level=None):
+  def reset(self, rng, level=None, split=None):
+    """`split` (0 train, 1 test; may be traced) as a split="train+test" PixelEnv's: a test-split
+    episode is drawn brighter (as `FakeEnv(test=True)` draws every one) and auto-resets keep it."""
     data = jax.random.uniform(rng, (2,), minval=-1.0, maxval=1.0)
     level = jnp.asarray(3 if level is None else level, jnp.int32)
+    split = jnp.asarray(int(self.test) if split is None else split, jnp.int32)
     info = {"qpos": data[:1], "qvel": data[1:], "first": jnp.asarray(True), "level": level,
-            "steps": jnp.zeros((), jnp.int32), "rng": jax.random.fold_in(rng, 1)}
-    return FakeState(data=data, obs=self._obs(data, level), reward=jnp.zeros(()), done=jnp.zeros(()),
-                     metrics={}, info=info)
+            "steps": jnp.zeros((), jnp.int32), "rng": jax.random.fold_in(rng, 1), "split": split}
+    return FakeState(data=data, obs=self._obs(data, level, split), reward=jnp.zeros(()),
+                     done=jnp.zeros(()), metrics={}, info=info)
 
   def step(self, state, action):
     """One step; the step after done=1 is an auto-reset (a new episode: reward 0, `first`), as
@@ -69,9 +73,10 @@ class FakeEnv:
     steps = state.info["steps"] + 1
     info = {**state.info, "qpos": data[:1], "qvel": data[1:], "first": jnp.asarray(False), "steps": steps,
             "rng": jax.random.fold_in(state.info["rng"], 2)}
-    stepped = state.replace(data=data, obs=self._obs(data, info["level"]), reward=jnp.exp(-pos ** 2),
+    stepped = state.replace(data=data, obs=self._obs(data, info["level"], info["split"]),
+                            reward=jnp.exp(-pos ** 2),
                             done=(steps >= self.episode_length).astype(jnp.float32), info=info)
-    fresh = self.reset(state.info["rng"], level=state.info["level"])
+    fresh = self.reset(state.info["rng"], level=state.info["level"], split=state.info["split"])
     return jax.tree.map(lambda a, b: jnp.where(state.done > 0, a, b), fresh, stepped)
 
   def render(self, state):

@@ -7,6 +7,7 @@ import pytest
 
 from mjx_infopower.train import config
 from mjx_infopower.train import program
+from mjx_infopower.train import stream_eval
 from tests.test_train_fakes import FakeAgent, FakeEnv
 
 
@@ -247,3 +248,52 @@ def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets(tmp_path):
   for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(st)):
     assert a.shape == b.shape and a.dtype == b.dtype, (a.shape, b.shape, a.dtype, b.dtype)
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_evaluation_in_the_stream_equals_evaluate_and_leaves_training_unchanged():
+  """eval_in_stream: a group started at a state runs `eval_fn`'s episodes at that state (same
+  returns, frames, sim) inside the collection's env step, and the training state (replay, agent,
+  the K envs) is the same as without it."""
+  kw = dict(envs_per_seed=2, collect_steps=4, env_steps=100, eval_episodes=3)
+  cfg, plain_cfg = _cfg(eval_in_stream=True, **kw), _cfg(**kw)
+  assert cfg.eval_period(6) == 1 and cfg.eval_groups(6) == 2     # 6 ticks an episode, 4 a call
+  phases = program.make_phases(cfg, FakeEnv(), FakeEnv(test=True), FakeAgent())
+  plain = program.make_phases(plain_cfg, FakeEnv(), FakeEnv(test=True), FakeAgent())
+  v = {k: jax.jit(jax.vmap(f)) for k, f in phases.items()}
+  keys = program.seed_keys(cfg)
+  state, ref = v["init"](keys), jax.jit(jax.vmap(plain["init"]))(keys)
+  assert jax.tree.leaves(state.stream["env"])[0].shape[:2] == (2, 2 + 2 * 3)
+  want, ended = [], []
+  for it in range(4):
+    if it in (0, 1, 3):                                  # groups 0, 1, then 0 again (freed at 2)
+      want.append(jax.jit(jax.vmap(plain["eval"]))(state))
+      state = v["eval_start"](state)
+      assert np.asarray(state.stream["eval"].iteration)[0].tolist() == {0: [0, 0], 1: [0, 1], 3: [3, 1]}[it]
+    state, m = v["iteration"](state)
+    ref, m_ref = jax.jit(jax.vmap(plain["iteration"]))(ref)
+    for k in m:
+      np.testing.assert_allclose(m[k], m_ref[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    status, t = np.asarray(state.stream["eval"].status), np.asarray(state.stream["eval"].t)
+    for _ in range(stream_eval.done(status, t, 6)[0].sum()):
+      state, out = v["eval_finish"](state)
+      ended.append((it, out))
+  assert [it for it, _ in ended] == [1, 2]        # started before iterations 0 and 1, 8 ticks each
+  state = v["eval_drain"](state)                  # the one started before iteration 3 has 4 ticks
+  assert stream_eval.done(np.asarray(state.stream["eval"].status), np.asarray(state.stream["eval"].t), 6)[0].tolist() == [True, False]
+  state, out = v["eval_finish"](state)
+  ended.append((4, out))
+  assert not np.asarray(state.stream["eval"].status).any()
+  for (_, got), exp, it in zip(ended, want, (0, 1, 3)):
+    np.testing.assert_allclose(got["eval/return"], exp["eval/return"], rtol=1e-6)
+    np.testing.assert_allclose(got["sim"], exp["sim"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(got["frames"], exp["frames"])
+    np.testing.assert_array_equal(got["eval/iteration"], [it, it])
+  assert np.asarray(want[0]["frames"]).min() >= 40      # the test split's (brighter) frames
+  # training: the run without the eval envs (to float rounding: XLA vectorises the wider batch of
+  # the one env step differently, e.g. the fake's exp)
+  mine = state.replace(stream={k: jax.tree.map(lambda x: x[:, :2], v) if k == "env" else v
+                               for k, v in state.stream.items() if k != "eval"})
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7),
+               jax.tree.map(np.asarray, mine), jax.tree.map(np.asarray, ref))
+  with pytest.raises(ValueError, match="eval_in_stream needs collect_steps"):
+    _cfg(eval_in_stream=True)

@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import jax
+import numpy as np
 import pytest
 
 from mjx_infopower.train import checkpoint
@@ -24,7 +25,8 @@ SMALL = dict(image_size=8, env_steps=84, prefill_episodes=2, updates_per_iter=2,
 
 def _factories():
   from tests.test_train_fakes import FakeAgent, FakeEnv
-  return dict(env_factory=lambda cfg, split: FakeEnv(), agent_factory=lambda cfg, env: FakeAgent())
+  return dict(env_factory=lambda cfg, split: FakeEnv(test=split == "test"),
+              agent_factory=lambda cfg, env: FakeAgent())
 
 
 def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) -> None:
@@ -34,6 +36,7 @@ def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) 
   overrides = json.loads(overrides)
   real = overrides.pop("_real", False)      # the debug preset on the real env and agent
   term_after = overrides.pop("_sigterm_after", 0)
+  kill_key = overrides.pop("_kill_on", "iteration")   # the record field kill_after_iteration matches
   if term_after:   # SIGTERM to this process alone once it has gathered that many iterations' metrics
     from mjx_infopower.train import sharding
     to_host, seen = sharding.to_host, []
@@ -54,7 +57,7 @@ def drive(logdir: str, resume: bool, kill_after_iteration: int, overrides: str) 
 
     def write_then_maybe_die(self, record):
       out = write(self, record)
-      if record.get("iteration") == kill_after_iteration and record.get("seed") == last_seed:
+      if record.get(kill_key) == kill_after_iteration and record.get("seed") == last_seed:
         os.kill(os.getpid(), signal.SIGKILL)
       return out
 
@@ -102,6 +105,27 @@ def test_resume_under_other_xla_flags_warns():
   assert checkpoint.flags_warning({}, "") is None                   # older checkpoints: no record
   msg = checkpoint.flags_warning(meta, "")
   assert "not bit for bit" in msg and "optimization_level=0" in msg
+
+
+def test_a_checkpoint_with_zero_size_arrays_and_a_none_field_round_trips(tmp_path):
+  """orbax cannot save zero-size arrays (an MJX state's `act`, say), so they are left out and
+  rebuilt; a None field beside them stays None and does not shift the leaves after it (a
+  RunState field added as None made the forty-fifth session's streaming runs of a real env
+  unresumable until it did not)."""
+  import flax.struct
+  import jax.numpy as jnp
+
+  @flax.struct.dataclass
+  class S:
+    a: jax.Array
+    none: object
+    b: dict
+
+  state = S(a=jnp.arange(3.0), none=None, b={"empty": jnp.zeros((2, 0)), "x": jnp.ones(4, jnp.int32)})
+  path = checkpoint.save(str(tmp_path), state, 1, 0, config.load("debug"), 1)
+  back = checkpoint.restore(path, jax.eval_shape(lambda: state))
+  assert back.none is None and back.b["empty"].shape == (2, 0)
+  jax.tree.map(np.testing.assert_array_equal, back, state)
 
 
 def test_existing_logdir_is_refused(tmp_path):
@@ -195,6 +219,40 @@ def test_sigkill_then_resume_matches_uninterrupted_and_bad_checkpoints_refused(t
   assert _metrics(early) == a
 
 
+def test_evaluations_in_the_stream_log_evaluates_results_and_resume_exactly(tmp_path):
+  """eval_in_stream: the run's evaluations (logged when their episodes end) equal the plain
+  streaming run's at the same iterations, its training records are the plain run's, and a run
+  killed after an evaluation was logged past its checkpoint resumes to the uninterrupted records."""
+  over = dict(envs_per_seed=2, collect_steps=4, eval_episodes=2, checkpoint_every=3)
+  cfg = config.load("debug", **{**SMALL, **over})
+  plain, full, cut = (str(tmp_path / n) for n in ("plain", "full", "cut"))
+  loop.run(cfg, plain, **_factories())
+  loop.run(config.load("debug", **{**SMALL, **over, "eval_in_stream": True}), full, **_factories())
+  a, b = _metrics(plain), _metrics(full)
+  evals = {(r["seed"], r["iteration"]): r for r in b if "eval/logged_iteration" in r}
+  # due after iterations 0, 2, 4 (eval_period 2) and 5 (the last); each takes 2 iterations (6 ticks)
+  assert sorted({(it, r["eval/logged_iteration"]) for (_, it), r in evals.items()}) == [(0, 2), (2, 4), (4, 5), (5, 5)]
+  for r in a:
+    if r.get("eval/return") is not None:
+      e = evals[(r["seed"], r["iteration"])]
+      assert e["env_steps"] == r["env_steps"]
+      np.testing.assert_allclose([e["eval/return"], e["sim"]], [r["eval/return"], r["sim"]], rtol=1e-5)
+  train = lambda recs: [{k: v for k, v in r.items() if k not in ("eval/return", "sim")}
+                        for r in recs if "eval/logged_iteration" not in r and r["iteration"] > 0]
+  for x, y in zip(train(a), train(b), strict=True):
+    assert x.keys() == y.keys() and all(np.isclose(x[k], y[k], rtol=1e-5) if isinstance(x[k], float)
+                                        else x[k] == y[k] for k in x), (x, y)
+  assert sorted(os.listdir(os.path.join(full, "videos"))) == sorted(os.listdir(os.path.join(plain, "videos")))
+  # killed once the evaluation due at 2 is logged (after iteration 4; checkpoint at 3): --resume
+  # drops that record with iteration 4's and writes them again as the uninterrupted run does
+  r = _run(cut, kill=4, _kill_on="eval/logged_iteration", eval_in_stream=True, **over)
+  assert r.returncode == -signal.SIGKILL, (r.returncode, r.stderr[-3000:])
+  assert [os.path.basename(p) for p in checkpoint.complete(cut)] == ["iter_00000003"]
+  r = _run(cut, resume=True, eval_in_stream=True, **over)
+  assert r.returncode == 0, r.stderr[-3000:]
+  assert _metrics(cut) == b
+
+
 def _free_port() -> int:
   with socket.socket() as s:
     s.bind(("localhost", 0))
@@ -238,13 +296,17 @@ def test_two_processes_equal_one_and_a_signal_to_one_stops_both(tmp_path):
 
 
 @pytest.mark.slow
-def test_sigkill_then_resume_real_env_debug_preset(tmp_path):
+@pytest.mark.parametrize("in_stream", [False, True], ids=["eval-apart", "eval-in-stream"])
+def test_sigkill_then_resume_real_env_debug_preset(tmp_path, in_stream):
   """The same exactness check with the real env and agent (debug preset; a few minutes on 2 cores),
   its envs streaming (`collect_steps`): the checkpoint then holds the envs' mid-episode states too
-  (MJX data, zero-size arrays included)."""
+  (MJX data, zero-size arrays included); with eval_in_stream also a running evaluation's, on the
+  test split of procedural videos."""
   full, cut = str(tmp_path / "full"), str(tmp_path / "cut")
   # 2 envs x 7 ticks per iteration, 21 ticks of prefill per env: 4 iterations reach 184 env steps
   over = dict(_real=True, env_steps=184, checkpoint_every=2, envs_per_seed=2, collect_steps=7)
+  if in_stream:   # an evaluation due after every iteration, each 20 ticks (3 iterations): 3 groups
+    over.update(eval_in_stream=True, distractor="procedural")
   r = _run(full, **over)
   assert r.returncode == 0, r.stderr[-3000:]
   r = _run(cut, kill=3, **over)

@@ -159,13 +159,15 @@ def _without_empty(tree):
 
 def _with_empty(restored, abstract):
   """`restored` (from a `_without_empty` tree) with its zero-size arrays back, as in `abstract`."""
-  want, treedef = jax.tree.flatten(abstract)
+  # None counts as a leaf on both sides: a None field of the state (RunState.stream of a run of
+  # whole episodes) must line up with the restored None, not shift every leaf after it
+  want, treedef = jax.tree.flatten(abstract, is_leaf=lambda x: x is None)
   got = jax.tree.leaves(restored, is_leaf=lambda x: x is None)
   if len(got) != len(want):
     return restored                       # the structure check after it names the mismatch
 
   def fill(g, w):
-    if g is not None or not _empty(w):
+    if g is not None or w is None or not _empty(w):
       return g
     zero = jnp.zeros(w.shape, w.dtype)
     sharding = getattr(w, "sharding", None)

@@ -86,6 +86,11 @@ class TrainConfig:
   sim_c: float = _f(0.0, "ridge width c of the similarity edge kernel, in shortest-edge units (0 = the larger rescaled graph diameter; see evaluate.py)")
   sim_state: str = _f("qpos", "ground-truth vertices of the similarity metric: qpos | qpos+qvel | qpos-local (qpos less the root's horizontal position where the camera tracks the agent)")
   video: bool = _f(True, "write an mp4 of the agent's view of an eval episode (seed 0)")
+  eval_in_stream: bool = _f(False, "with collect_steps: the evaluation episodes run as extra envs "
+                            "in the collection's own vmapped env step (test-split videos, the "
+                            "parameters of the iteration the evaluation was due at), instead of "
+                            "as a program of their own; the results are logged when the episodes "
+                            "end, at the env steps they were due at (train/stream_eval.py)")
 
   # Host side.
   checkpoint_every: int = _f(10, "checkpoint every N iterations (and on exit)")
@@ -111,6 +116,9 @@ class TrainConfig:
     if self.collect_steps and self.replay_capacity % self.envs_per_seed:
       raise ValueError(f"config.replay_capacity {self.replay_capacity} must be a multiple of "
                        f"envs_per_seed {self.envs_per_seed} with collect_steps (one ring per env)")
+    if self.eval_in_stream and not self.streaming:
+      raise ValueError("config.eval_in_stream needs collect_steps > 0 (the envs that run on "
+                       "across iterations, which the evaluation episodes join)")
     if self.video_dir and self.distractor != "natural":
       raise ValueError(f"config.video_dir ({self.video_dir!r}) is only used with distractor "
                        f"'natural', not {self.distractor!r}")
@@ -212,6 +220,12 @@ class TrainConfig:
   def eval_period(self, env_episode_length: int) -> int:
     """Iterations between evaluations (eval_every env steps, rounded to whole iterations, >= 1)."""
     return max(1, round(self.eval_every / self.env_steps_per_iteration(env_episode_length)))
+
+  def eval_groups(self, env_episode_length: int) -> int:
+    """eval_in_stream: evaluations that can run at once, each a group of `eval_episodes` envs: an
+    evaluation takes ceil(L / collect_steps) iterations and one starts every `eval_period`."""
+    L = self.episode_len(env_episode_length)
+    return math.ceil(math.ceil(L / self.collect_steps) / self.eval_period(env_episode_length))
 
   def agent_overrides(self) -> dict[str, Any]:
     """The AgentConfig overrides of this run: `agent` over its defaults revision's pins."""

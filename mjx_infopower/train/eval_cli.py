@@ -172,7 +172,7 @@ def run(args, env_factory=None, agent_factory=None) -> dict:
   cfg = run_config(path, meta)
   ecfg = eval_config(cfg, args)
 
-  env = env_factory(cfg, "train")
+  env = env_factory(cfg, program.collect_split(cfg))
   eval_env = env_factory(ecfg, args.split)
   agent = agent_factory(cfg, env)
   if eval_env.action_size != env.action_size:

@@ -56,6 +56,14 @@ def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int,
   keys = jax.random.split(rng, cfg.eval_episodes)
   traj = jax.vmap(lambda k: rollout.rollout(eval_env, act, agent.init_carry(), k, episode_len, level))(keys)
   ep = jax.tree.map(lambda x: x[0], traj)                           # episode 0, [L+1, ...]
+  return summarise(cfg, eval_env, agent, params, ep, traj["reward"].sum(axis=1), episode_len,
+                   per_episode)
+
+
+def summarise(cfg, eval_env, agent, params, ep: dict, returns: jax.Array, episode_len: int,
+              per_episode: bool = False) -> dict:
+  """`evaluate`'s results from episode 0's rows `ep` ([L+1, ...] in replay layout, with qpos and
+  qvel) and every episode's return `returns` [eval_episodes] (also stream_eval.py's)."""
   batch = {k: ep[k][None] for k in ("obs", "action", "reward", "first")}
   latents = agent.latents(params, batch)[0]                        # [L+1, D]
   assert latents.shape[0] == episode_len + 1, (latents.shape, episode_len + 1)
@@ -63,7 +71,6 @@ def evaluate(cfg, eval_env, agent, params, rng, level, episode_len: int,
   states = sim_states(cfg, eval_env, ep["qpos"][idx], ep["qvel"][idx])                # [n, S]
   lat = latents[idx].astype(jnp.float32)                                             # [n, D]
   c = float(cfg.sim_c) if cfg.sim_c > 0 else None
-  returns = traj["reward"].sum(axis=1)
   out = {
       "eval/return": returns.mean(),
       "sim": similarity.behavioural_similarity(lat, states, c),

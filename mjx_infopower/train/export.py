@@ -135,7 +135,7 @@ def run(args, env_factory=None, agent_factory=None) -> list[str]:
   if is_export(path):
     raise ValueError(f"{args.logdir} is an export already; export a run directory")
   cfg = eval_cli.run_config(path, meta)
-  env = (env_factory or program.make_env)(cfg, "train")
+  env = (env_factory or program.make_env)(cfg, program.collect_split(cfg))
   eval_env = (env_factory or program.make_env)(cfg, "test")
   agent = (agent_factory or program.make_agent)(cfg, env)
   state = eval_cli.restore_agent(path, cfg, env, eval_env, agent, sharding.make_mesh(cfg.seeds))

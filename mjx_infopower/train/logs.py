@@ -169,15 +169,18 @@ def read_metrics(path: str) -> list[dict]:
     return records
 
 
-def truncate_metrics(path: str, max_env_steps: int) -> int:
-    """Keeps only records with env_steps <= max_env_steps (for --resume); returns how many remain.
+def truncate_metrics(path: str, max_env_steps: int, max_logged_iteration: int | None = None) -> int:
+    """Keeps only records with env_steps <= max_env_steps (for --resume), and of those with an
+    `eval/logged_iteration` (an evaluation in the stream, logged after the env steps it was due at)
+    only those logged by `max_logged_iteration`; returns how many remain.
 
     Rewrites the file atomically (temp file + rename), so a crash here loses nothing.
     """
     path = _metrics_path(path)
     if not os.path.exists(path):
         return 0
-    kept = [r for r in read_metrics(path) if int(r.get("env_steps", 0)) <= max_env_steps]
+    kept = [r for r in read_metrics(path) if int(r.get("env_steps", 0)) <= max_env_steps and (
+        max_logged_iteration is None or r.get("eval/logged_iteration", -1) <= max_logged_iteration)]
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)), prefix=".metrics.", suffix=".tmp")
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         for rec in kept:

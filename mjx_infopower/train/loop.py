@@ -7,7 +7,9 @@
 2. estimates device memory and refuses a seeds x capacity that cannot fit (memory.py);
 3. runs `iteration_fn` vmapped over seeds and sharded over devices (sharding.py), evaluating every
    `eval_every` env steps (and before the first iteration), writing one metrics record per seed
-   per iteration, an mp4 of seed 0's eval episode and the learning-curve PNG;
+   per iteration, an mp4 of seed 0's eval episode and the learning-curve PNG (`eval_in_stream`:
+   starting each evaluation in the stream and writing its records when its episodes have ended,
+   `_StreamEvals`);
 4. checkpoints every `checkpoint_every` iterations and on exit; Ctrl-C / SIGTERM finish the
    current iteration, checkpoint and return (a second Ctrl-C aborts at once).
 Metrics that measure wall-clock (`fps`, `time/...`) are the only ones that differ between an
@@ -124,11 +126,12 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   _prepare_logdir(logdir, resume)
   sharding.sync("mjx_infopower_logdir_checked")   # every process checks before the main one writes
 
-  env = env_factory(cfg, "train")
+  env = env_factory(cfg, program.collect_split(cfg))
   eval_env = env_factory(cfg, "test")
   agent = agent_factory(cfg, env)
   # the distractor videos enter the programs as an input, not as constants compiled into them
-  consts, init_fn, iteration_fn, eval_fn = program.make_train_with_constants(cfg, env, eval_env, agent)
+  consts, phases = program.make_phases_with_constants(cfg, env, eval_env, agent)
+  init_fn, iteration_fn, eval_fn = phases["init"], phases["iteration"], phases["eval"]
   L = env.episode_length
   n_iter = cfg.num_iterations(L)
   eval_period = cfg.eval_period(L)
@@ -140,6 +143,11 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   iter_v = sharding.jit_seeds_with_constants(iteration_fn, consts, mesh, donate=True)
   eval_v = sharding.jit_seeds_with_constants(eval_fn, consts, mesh)
   sh = sharding.seed_sharding(mesh)
+  in_stream = None
+  if cfg.eval_in_stream:
+    in_stream = _StreamEvals(cfg, {k: sharding.jit_seeds_with_constants(phases[k], consts, mesh, donate=True)
+                                   for k in ("eval_start", "eval_finish", "eval_drain")},
+                             cfg.episode_len(L), logdir, main)
   keys = sharding.put(program.seed_keys(cfg), sh)
   hp = sharding.put(program.per_seed_hparams(cfg), sh)
 
@@ -182,7 +190,8 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
     start = int(meta["iteration"])
     purge = int(meta["env_steps"]) + 1
     if main:
-      kept = logs.truncate_metrics(os.path.join(logdir, logs.METRICS_FILE), int(meta["env_steps"]))
+      kept = logs.truncate_metrics(os.path.join(logdir, logs.METRICS_FILE), int(meta["env_steps"]),
+                                   max_logged_iteration=start)
       print(f"[train] resumed {path} (iteration {start}, {meta['env_steps']} env steps; "
             f"{kept} metrics records kept)", flush=True)
       _write_config(logdir, cfg)      # a resumable field (--env-steps) may have changed
@@ -193,7 +202,10 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   # compiles nothing.)
   if start < n_iter:
     iter_v = _compile_ahead(iter_v, abstract, memory_check("iteration"))
-  if start < n_iter or not resume:
+  if in_stream is not None:
+    if start < n_iter:
+      in_stream.compile_ahead(abstract, memory_check)
+  elif start < n_iter or not resume:
     eval_v = _compile_ahead(eval_v, abstract, memory_check("evaluation"))
   fresh = False          # this call made the run dir (or found it empty): a refusal undoes it
   if not resume:
@@ -208,7 +220,7 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   # XLA's own memory figure for each program, before anything is recorded: a config the estimate
   # let through stops here, with the run dir as it was (a new one is removed again).
   try:
-    for fn in (iter_v, eval_v):
+    for fn in (iter_v, eval_v) + (in_stream.programs() if in_stream is not None else ()):
       if hasattr(fn, "ready"):
         fn.ready()
   except MemoryError:
@@ -233,7 +245,9 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   bar = progress.Progress(cfg.env_steps, label=f"[train x{cfg.seeds} seeds; per-seed rates]") if main else None
   try:
     with _StopFlag() as flag:
-      if not resume:
+      if not resume and in_stream is not None:
+        state = in_stream.start(state, 0, logger, last)
+      elif not resume:
         ev = _evaluate(cfg, eval_v, state, logdir, main)
         last.update({k: float(np.mean(v)) for k, v in ev.items()})
         host = sharding.to_host({"env_steps": state.env_steps})
@@ -250,7 +264,8 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
           durations.append(dt)
         timing = {"fps": steps_per_iter / dt, "updates_per_s": cfg.updates_per_iter * cfg.seeds / dt,
                   "time/iteration_s": dt}
-        if it % eval_period == 0 or it == n_iter:
+        due = it % eval_period == 0 or it == n_iter
+        if due and in_stream is None:
           ev = _evaluate(cfg, eval_v, state, logdir, main)
           m.update(ev)
           last.update({k: float(np.mean(v)) for k, v in ev.items()})
@@ -259,6 +274,12 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
           last["train/return"] = train_return
         for rec in _records(cfg, host["env_steps"], it, m, timing):
           logger and logger.write(rec)
+        if in_stream is not None:   # the ended evaluations' records, then the one due now
+          state = in_stream.finish_done(state, it, logger, last)
+          if due:
+            state = in_stream.start(state, it, logger, last)
+          if it == n_iter:
+            state = in_stream.finish_all(state, it, logger, last)
         if bar is not None:
           bar.update(int(host["env_steps"][0]), it * cfg.updates_per_iter,
                      {"train/return": last["train/return"], "eval/return": last["eval/return"],
@@ -280,6 +301,58 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   summary = (_summarise(cfg, logdir, it, n_iter, last, durations) if main
              else {"iterations_done": it, "iterations_total": n_iter, "finished": it >= n_iter})
   return summary
+
+
+class _StreamEvals:
+  """eval_in_stream's host side (train/stream_eval.py): starts a group of eval envs when an
+  evaluation is due, and finishes and logs the groups whose episodes ended. An evaluation's records
+  carry the env steps and iteration it was due at, and `eval/logged_iteration`, the iteration after
+  which it was written (--resume drops the records written after its checkpoint)."""
+
+  def __init__(self, cfg, programs: dict, episode_len: int, logdir: str, main: bool):
+    self.cfg, self.L, self.logdir, self.main = cfg, episode_len, logdir, main
+    self.start_v, self.finish_v, self.drain_v = (programs[k] for k in ("eval_start", "eval_finish", "eval_drain"))
+
+  def compile_ahead(self, abstract, memory_check) -> None:
+    self.start_v = _compile_ahead(self.start_v, abstract)
+    self.finish_v = _compile_ahead(self.finish_v, abstract, memory_check("evaluation"))
+    self.drain_v = _compile_ahead(self.drain_v, abstract)
+
+  def programs(self) -> tuple:
+    return self.start_v, self.finish_v, self.drain_v
+
+  def _groups(self, state):
+    """(status [G], done [G]) of seed 0 (every seed runs the same schedule)."""
+    from mjx_infopower.train import stream_eval
+    es = state.stream["eval"]
+    h = sharding.to_host({"status": es.status, "t": es.t})
+    return h["status"][0], stream_eval.done(h["status"], h["t"], self.L)[0]
+
+  def finish_done(self, state, it: int, logger, last: dict):
+    """Finishes and logs every group whose episodes ended, in the order they were started."""
+    for _ in range(int(self._groups(state)[1].sum())):
+      state, ev = self.finish_v(state)
+      ev = sharding.to_host(ev)
+      frames, steps, at = ev.pop("frames"), ev.pop("eval/env_steps"), ev.pop("eval/iteration")
+      if self.main and self.cfg.video:
+        logs.write_video(os.path.join(self.logdir, "videos", f"eval_{int(steps[0]):08d}.mp4"), frames[0], fps=25)
+      last.update({k: float(np.mean(v)) for k, v in ev.items()})
+      for rec in _records(self.cfg, steps, int(at[0]), ev, {"eval/logged_iteration": it}):
+        logger and logger.write(rec)
+    return state
+
+  def start(self, state, it: int, logger, last: dict):
+    """Starts the evaluation due after iteration `it` in a free group (none free: the running
+    ones are drained and finished first)."""
+    if self._groups(state)[0].all():
+      state = self.finish_all(state, it, logger, last)
+    return self.start_v(state)
+
+  def finish_all(self, state, it: int, logger, last: dict):
+    """Ticks the eval envs alone until every running group is done, then finishes them."""
+    if self._groups(state)[0].any():
+      state = self.drain_v(state)
+    return self.finish_done(state, it, logger, last)
 
 
 def _compile_ahead(jitted, abstract, check: Callable | None = None) -> Callable:

@@ -12,6 +12,9 @@
   `train/return` is the mean return of the episodes that ended in the iteration (NaN if none did).
 - `eval_fn(state) -> metrics`: deterministic policy on `eval_env` (the test split of the videos),
   mean episodic return, the behavioural-similarity metric and the frames of episode 0.
+- With `eval_in_stream` (and `collect_steps`), the same evaluations instead run as extra envs of
+  the stream, in the collection's own env step (stream_eval.py): `make_phases` adds
+  eval_start / eval_finish / eval_drain, and the collection env is a split="train+test" one.
 
 Everything per seed lives in `RunState`; `jax.jit(jax.vmap(iteration_fn))` runs all seeds as one
 program (loop.py adds sharding). Evaluation draws its randomness from `fold_in(state.rng, ...)`
@@ -31,6 +34,7 @@ from mjx_infopower.train import config as config_lib
 from mjx_infopower.train import evaluate
 from mjx_infopower.train import replay
 from mjx_infopower.train import rollout as rollout_lib
+from mjx_infopower.train import stream_eval
 
 _EVAL_SALT = 0x5EED  # fold_in constant for evaluation keys
 
@@ -50,7 +54,11 @@ class RunState:
   env_steps: jax.Array        # int32 []: env (physics-control) steps taken, prefill included
   level: jax.Array            # int32 []: distractor level of this seed (traced, see set_level)
   stream: Any = None          # collect_steps > 0: the K envs' states, actor carries, last actions
-                              # and running returns, [K, ...] (rollout.stream); None otherwise
+                              # and running returns, [K, ...] (rollout.stream); None otherwise.
+                              # eval_in_stream: the env states are [K + G*N], the eval envs last,
+                              # and "eval" holds their groups (stream_eval.EvalStream); a key of
+                              # the dict, so the state of a run without it is as it always was
+                              # (older checkpoints keep loading)
 
 
 # config.per_seed names -> TrainState field names of the agent (docs/INTERFACES.md: traced leaves)
@@ -70,7 +78,8 @@ def apply_hparams(agent_state, hparams: dict[str, jax.Array]):
 
 
 def make_env(cfg: config_lib.TrainConfig, split: str):
-  """The env of the config (train split for collection, test split for evaluation)."""
+  """The env of the config (train split for collection, test split for evaluation; "train+test"
+  for collection with `eval_in_stream`, whose eval envs use its test split)."""
   from mjx_infopower import envs
   return envs.make(cfg.task, image_size=cfg.image_size, action_repeat=cfg.action_repeat,
                    distractor=None if cfg.distractor == "none" else cfg.distractor,
@@ -88,12 +97,18 @@ def make_agent(cfg: config_lib.TrainConfig, env):
 def make_train(cfg: config_lib.TrainConfig, env=None, eval_env=None, agent=None):
   """Returns (init_fn, iteration_fn, eval_fn) for one seed; all pure, jittable and vmappable.
 
-  env / eval_env / agent default to the config's (train split, test split, cfg.variant)."""
-  env = env if env is not None else make_env(cfg, "train")
+  env / eval_env / agent default to the config's (train split, or both with `eval_in_stream`;
+  test split; cfg.variant)."""
+  env = env if env is not None else make_env(cfg, collect_split(cfg))
   eval_env = eval_env if eval_env is not None else make_env(cfg, "test")
   agent = agent if agent is not None else make_agent(cfg, env)
   phases = make_phases(cfg, env, eval_env, agent)
   return phases["init"], phases["iteration"], phases["eval"]
+
+
+def collect_split(cfg: config_lib.TrainConfig) -> str:
+  """The distractor split of the collection env: "train", or "train+test" with eval_in_stream."""
+  return "train+test" if cfg.eval_in_stream else "train"
 
 
 def make_train_with_constants(cfg: config_lib.TrainConfig, env, eval_env, agent):
@@ -140,7 +155,9 @@ def with_env_constants(env, constants: dict):
 
 def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
   """init / iteration / eval, plus the iteration's two halves `updates` and `collect` (each
-  state -> (state, metrics), for timing them apart in scripts/bench_train.py)."""
+  state -> (state, metrics), for timing them apart in scripts/bench_train.py); with
+  `eval_in_stream` also eval_start state -> state, eval_finish state -> (state, metrics) and
+  eval_drain state -> state (stream_eval.py)."""
   cfg.check()
   L = cfg.episode_len(env.episode_length)               # agent steps per episode
   K = cfg.envs_per_seed
@@ -174,11 +191,20 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
     rows = {k: traj[k].reshape(K * (L + 1), *traj[k].shape[2:]) for k in replay.FIELDS}
     return rows, traj["reward"].sum(axis=1).mean()
 
+  in_stream = cfg.eval_in_stream
+  G = cfg.eval_groups(env.episode_length) if in_stream else 0
+
   def collect_stream(st, act_fn, rng, n_ticks):
-    """The K envs' next n_ticks ticks -> (stream, replay rows [K, n_ticks, ...], mean return of the
-    episodes that ended, NaN if none, env steps)."""
-    st, traj, finished, steps = jax.vmap(
-        lambda s, k: rollout_lib.stream(env, act_fn, s, k, n_ticks, L, cfg.action_repeat))(st, jax.random.split(rng, K))
+    """The K envs' next n_ticks ticks (and the eval envs', eval_in_stream) -> (stream, replay rows
+    [K, n_ticks, ...], mean return of the episodes that ended, NaN if none, env steps)."""
+    if in_stream:
+      st, es = {k: v for k, v in st.items() if k != "eval"}, st["eval"]
+      st, es, traj, finished, steps = stream_eval.collect(env, agent, act_fn, st, es, rng, n_ticks, L,
+                                                          cfg.action_repeat, K)
+      st = {**st, "eval": es}
+    else:
+      st, traj, finished, steps = jax.vmap(
+          lambda s, k: rollout_lib.stream(env, act_fn, s, k, n_ticks, L, cfg.action_repeat))(st, jax.random.split(rng, K))
     ret = jnp.nansum(finished) / jnp.sum(~jnp.isnan(finished))    # 0 / 0: NaN when none ended
     return st, {k: traj[k] for k in replay.FIELDS}, ret, jnp.sum(steps).astype(jnp.int32)
 
@@ -199,6 +225,11 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
       k_start, k_run = jax.random.split(k_prefill)
       st, first_rows = jax.vmap(lambda k: rollout_lib.stream_start(env, k, agent.init_carry(), level))(
           jax.random.split(k_start, K))
+      if in_stream:   # the eval envs after the K (their groups free), from a key of their own
+        s_eval, es = stream_eval.init(env, agent, ts.params, jax.random.fold_in(k_start, _EVAL_SALT),
+                                      level, G, cfg.eval_episodes, L)
+        st = {**st, "eval": es,
+              "env": jax.tree.map(lambda a, b: jnp.concatenate([a, b.astype(a.dtype)]), st["env"], s_eval)}
       st, rows, _, steps = collect_stream(st, random_act, k_run, P - 1)
       rows = {k: jnp.concatenate([first_rows[k][:, None], rows[k]], 1) for k in replay.FIELDS}
       buf = replay.insert(replay.init(capacity, obs_shape, A, streams=K), stream_rows(rows))
@@ -257,8 +288,30 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
     new, train_return = run_collect(state, state.agent, k_col)
     return new.replace(rng=rng), {"train/return": train_return}
 
-  return {"init": init_fn, "iteration": iteration_fn, "eval": eval_fn, "updates": updates_fn,
-          "collect": collect_fn}
+  phases = {"init": init_fn, "iteration": iteration_fn, "eval": eval_fn, "updates": updates_fn,
+            "collect": collect_fn}
+  if in_stream:
+    def eval_start_fn(state: RunState):
+      """Starts the first free eval group (the caller checks there is one: stream_eval.start) with
+      this state's parameters and eval key."""
+      es = state.stream["eval"]
+      st, es = stream_eval.start(env, agent, state.stream, es, jnp.argmin(es.status), state.agent.params,
+                                 eval_key(state.rng), state.level, state.iteration, state.env_steps, K)
+      return state.replace(stream={**st, "eval": es})
+
+    def eval_finish_fn(state: RunState):
+      """(state with the earliest-started done group freed, its results: eval_fn's plus the
+      snapshot's iteration and env steps); the caller checks one is done (stream_eval.done)."""
+      es = state.stream["eval"]
+      started = jnp.where(stream_eval.done(es.status, es.t, L), es.iteration, jnp.iinfo(jnp.int32).max)
+      es, out = stream_eval.finish(cfg, env, agent, es, jnp.argmin(started), L)
+      return state.replace(stream={**state.stream, "eval": es}), out
+
+    def eval_drain_fn(state: RunState):
+      st, es = stream_eval.drain(env, agent, state.stream, state.stream["eval"], L, K)
+      return state.replace(stream={**st, "eval": es})
+    phases.update(eval_start=eval_start_fn, eval_finish=eval_finish_fn, eval_drain=eval_drain_fn)
+  return phases
 
 
 def per_seed_hparams(cfg: config_lib.TrainConfig) -> dict[str, np.ndarray]:
