@@ -6,7 +6,7 @@
 # collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
 # conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
-# one seed with and without --eval-in-stream) with
+# one seed with --eval-in-stream) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -196,9 +196,11 @@ case "${1:-1}" in
   # collect program with 2 more envs (2 groups x 1 episode) in its vmapped step, +0-5% (the tick is
   # launch-bound); each evaluation costs its start (one reset) and finish (latents of 501 frames
   # + sim), ~0.1-0.3 s together, against ~5.5 s for the program of its own; one drain of ~6 s at
-  # the end: 1M in ~24-25 min instead of ~33, the one-seed target met.
-  walker_train 280 1 3 train_stream_s1.json --set envs_per_seed=16 --set collect_steps=31
-  walker_train 290 1 3 train_stream_s1_evalin.json --set envs_per_seed=16 --set collect_steps=31 \
+  # the end: 1M in ~24-25 min instead of ~33, the one-seed target met. The forty-fifth session's
+  # try (H200, the last 225 s of its device time) timed the updates (first call 53.9 s, then
+  # 0.973 s per 100) and was cut in the collect program's first call, >150 s in: this part gets a
+  # call of its own; part 11's first row, on the same warm machine, is its baseline.
+  walker_train 560 1 2 train_stream_s1_evalin.json --set envs_per_seed=16 --set collect_steps=31 \
     --set eval_in_stream=true
   ;;
 12)

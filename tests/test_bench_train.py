@@ -48,6 +48,7 @@ def test_a_call_cut_in_the_eval_phase_keeps_the_other_phases(fakes, tmp_path, mo
   assert row["projected_minutes_for_1M_env_steps"] > 0
 
 
+@pytest.mark.slow   # `make test-slow`: the script's in-stream branch (~10 s)
 def test_evaluations_in_the_stream_cost_their_start_finish_and_one_drain(fakes, tmp_path):
   out = tmp_path / "r.json"
   bench_train.main(ARGS + ["--set", "envs_per_seed=2", "--set", "collect_steps=4",

@@ -250,6 +250,10 @@ def test_a_pixel_env_streams_the_rows_of_a_rollout_then_auto_resets(tmp_path):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+# `make test-slow` (31 s in CI's suite): tests/test_train_run.py's in-stream test checks the same
+# through the host loop's records (evaluations equal, training records equal, resume); this one
+# compares the whole states and the group bookkeeping phase by phase.
+@pytest.mark.slow
 def test_evaluation_in_the_stream_equals_evaluate_and_leaves_training_unchanged():
   """eval_in_stream: a group started at a state runs `eval_fn`'s episodes at that state (same
   returns, frames, sim) inside the collection's env step, and the training state (replay, agent,

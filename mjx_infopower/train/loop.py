@@ -37,6 +37,7 @@ from mjx_infopower.train import plots
 from mjx_infopower.train import program
 from mjx_infopower.train import progress
 from mjx_infopower.train import sharding
+from mjx_infopower.train import stream_eval
 
 TIMING_KEYS = ("fps", "updates_per_s", "time/iteration_s")
 
@@ -323,7 +324,6 @@ class _StreamEvals:
 
   def _groups(self, state):
     """(status [G], done [G]) of seed 0 (every seed runs the same schedule)."""
-    from mjx_infopower.train import stream_eval
     es = state.stream["eval"]
     h = sharding.to_host({"status": es.status, "t": es.t})
     return h["status"][0], stream_eval.done(h["status"], h["t"], self.L)[0]
