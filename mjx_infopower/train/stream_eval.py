@@ -9,9 +9,8 @@ vmapped `env.step`: nearly free.
 Layout: the stream's env states (`RunState.stream["env"]`) are [K + G*N]: the K collection envs,
 then G groups of N = `eval_episodes` eval envs on the test split of one `split="train+test"` env
 (reset with `split=1`; its auto-resets keep it). `EvalStream` (`RunState.stream["eval"]`) holds
-the rest of each group: the
-parameter snapshot, the actor carries, returns, agent steps, and episode 0's rows (for `sim` and
-the mp4). G = `config.eval_groups`: evaluations overlap when one takes longer than `eval_period`.
+the rest of each group: the parameter snapshot, the actor carries, returns, agent steps, and
+episode 0's rows (for `sim` and the mp4). G = `config.eval_groups`: evaluations overlap when one takes longer than `eval_period`.
 
 A group's life (the host loop, loop.py, drives it):
 - `start` when an evaluation is due: the current parameters are snapshotted and the group's N
@@ -23,7 +22,8 @@ A group's life (the host loop, loop.py, drives it):
   (`evaluate.summarise`) and frees it; `drain` ticks the eval envs alone until every running
   group is done (the end of a run, or an evaluation due while none is free).
 The deterministic actor draws no random numbers and the collection envs' keys are the ones the
-plain stream uses, so the training trajectory is the same with and without evaluations (tested).
+plain stream uses, so the training trajectory is the same with and without evaluations (tested;
+to float rounding, as XLA vectorises the wider env step a little differently).
 Cost per tick: one `act` over G*N envs more and G*N more envs in the one `env.step`; memory: G
 parameter snapshots and G*(L+1) frames per seed.
 """
