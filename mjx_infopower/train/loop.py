@@ -334,8 +334,7 @@ class _StreamEvals:
       state, ev = self.finish_v(state)
       ev = sharding.to_host(ev)
       frames, steps, at = ev.pop("frames"), ev.pop("eval/env_steps"), ev.pop("eval/iteration")
-      if self.main and self.cfg.video:
-        logs.write_video(os.path.join(self.logdir, "videos", f"eval_{int(steps[0]):08d}.mp4"), frames[0], fps=25)
+      _write_eval_video(self.cfg, self.logdir, self.main, int(steps[0]), frames)
       last.update({k: float(np.mean(v)) for k, v in ev.items()})
       for rec in _records(self.cfg, steps, int(at[0]), ev, {"eval/logged_iteration": it}):
         logger and logger.write(rec)
@@ -393,10 +392,14 @@ def _evaluate(cfg, eval_v, state, logdir: str, main: bool) -> dict:
   ev = sharding.to_host(eval_v(state))
   frames = ev.pop("frames")
   steps = int(sharding.to_host(state.env_steps)[0])      # every process: an allgather across hosts
-  if main and cfg.video:
-    os.makedirs(os.path.join(logdir, "videos"), exist_ok=True)
-    logs.write_video(os.path.join(logdir, "videos", f"eval_{steps:08d}.mp4"), frames[0], fps=25)
+  _write_eval_video(cfg, logdir, main, steps, frames)
   return ev
+
+
+def _write_eval_video(cfg, logdir: str, main: bool, env_steps: int, frames) -> None:
+  """`videos/eval_<env steps>.mp4`: seed 0's eval episode (`frames` [seeds, L+1, H, W, 3])."""
+  if main and cfg.video:
+    logs.write_video(os.path.join(logdir, "videos", f"eval_{env_steps:08d}.mp4"), frames[0], fps=25)
 
 
 def _summarise(cfg, logdir, it, n_iter, last, durations) -> dict:

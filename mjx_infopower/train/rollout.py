@@ -51,19 +51,37 @@ def stream(env, act_fn: Callable, st: dict, rng, n_ticks: int, episode_len: int,
   """
   def tick(c, key):
     s, acarry, prev_a = c["env"], c["carry"], c["action"]
-    ended = (s.done > 0) | (c["t"] >= episode_len)
+    ended = tick_ended(s.done, c["t"], episode_len)
     s = s.replace(done=jnp.where(ended, jnp.ones_like(s.done), s.done))   # the env resets next
     acarry, action = act_fn(acarry, s.obs, prev_a, s.info["first"], key)
-    action = jnp.where(ended, 0.0, jnp.clip(action, -1.0, 1.0))         # a reset ignores it
+    action = tick_action(ended, action)
     s = env.step(s, action)
-    out = (frame(s, action), jnp.where(ended, c["ep_return"], jnp.nan))
-    return {"env": s, "carry": acarry, "action": action,
-            "ep_return": jnp.where(ended, 0.0, c["ep_return"] + s.reward),
-            "t": jnp.where(ended, 0, c["t"] + 1)}, out
+    finished, ep_return, t = tick_counts(ended, c["ep_return"], c["t"], s.reward)
+    return {"env": s, "carry": acarry, "action": action, "ep_return": ep_return, "t": t}, (frame(s, action), finished)
 
   st, (rows, finished) = jax.lax.scan(tick, st, jax.random.split(rng, n_ticks))
   resets = jnp.sum(rows["first"].astype(jnp.int32))
   return st, rows, finished, (n_ticks - resets) * action_repeat
+
+
+# A stream tick's bookkeeping, shared with stream_eval.collect (which steps its K envs batched
+# beside the eval envs); every argument may carry leading batch axes.
+def tick_ended(done, t, episode_len: int):
+  """bool: the episode has ended (the env said done, or `episode_len` agent steps were taken), so
+  this tick is the env's auto-reset."""
+  return (done > 0) | (t >= episode_len)
+
+
+def tick_action(ended, action):
+  """The action `env.step` gets: clipped to [-1, 1]; zeros at a reset, which ignores it."""
+  return jnp.where(ended[..., None], 0.0, jnp.clip(action, -1.0, 1.0))
+
+
+def tick_counts(ended, ep_return, t, reward):
+  """(finished, ep_return, t) after a tick that stepped to `reward`: the return of the episode
+  that ended at it (NaN elsewhere), and the running return and agent steps of the current one."""
+  return (jnp.where(ended, ep_return, jnp.nan), jnp.where(ended, 0.0, ep_return + reward),
+          jnp.where(ended, 0, t + 1))
 
 
 def rollout(env, act_fn: Callable, carry0, rng, n_steps: int, level) -> dict:

@@ -145,22 +145,20 @@ def collect(env, agent, act_fn: Callable, stream: dict, es: EvalStream, rng, n_t
   def tick(c, key):                       # key [K, 2]
     st, es = c
     s = st["env"]
-    ended = (s.done[:K] > 0) | (st["t"] >= L)
+    ended = rollout.tick_ended(s.done[:K], st["t"], L)
     s = s.replace(done=s.done.at[:K].set(jnp.where(ended, jnp.ones_like(s.done[:K]), s.done[:K])))
     carry, action = jax.vmap(act_fn)(st["carry"], s.obs[:K], st["action"], s.info["first"][:K], key)
-    action = jnp.where(ended[:, None], 0.0, jnp.clip(action, -1.0, 1.0))    # a reset ignores it
+    action = rollout.tick_action(ended, action)
     s_eval = jax.tree.map(lambda x: x[K:], s)
     e_carry, e_action, active = _act(agent, es, s_eval, L)
     G, N = es.t.shape
     actions = jnp.concatenate([action, e_action.reshape(G * N, -1)])
     s = jax.vmap(env.step)(s, actions)
     rows = jax.tree.map(lambda x: x[:K], rollout.frame(s, actions))
-    out = (rows, jnp.where(ended, st["ep_return"], jnp.nan))
+    finished, ep_return, t = rollout.tick_counts(ended, st["ep_return"], st["t"], s.reward[:K])
     es = _record(es, jax.tree.map(lambda x: x[K:], s), e_carry, e_action, active)
-    st = {"env": s, "carry": carry, "action": action,
-          "ep_return": jnp.where(ended, 0.0, st["ep_return"] + s.reward[:K]),
-          "t": jnp.where(ended, 0, st["t"] + 1)}
-    return (st, es), out
+    st = {"env": s, "carry": carry, "action": action, "ep_return": ep_return, "t": t}
+    return (st, es), (rows, finished)
 
   (stream, es), (rows, finished) = jax.lax.scan(tick, (stream, es), jnp.swapaxes(keys, 0, 1))
   rows = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), rows)            # [K, n, ...]
