@@ -80,7 +80,8 @@ def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
   if on_partial is not None:
     on_partial(unevaluated)
   if cfg.eval_in_stream:
-    return row(*_time_stream_eval(jit, state, repeats), True)
+    t_eval, first_eval, t_drain = _time_stream_eval(jit, state, repeats)
+    return row(t_eval, first_eval, True, t_drain)
   _, t_eval, first_eval = _time(jit("eval"), state, repeats, "eval", returns_state=False)
   return row(t_eval, first_eval, True)
 

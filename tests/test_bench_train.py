@@ -54,7 +54,9 @@ def test_evaluations_in_the_stream_cost_their_start_finish_and_one_drain(fakes, 
   bench_train.main(ARGS + ["--set", "envs_per_seed=2", "--set", "collect_steps=4",
                            "--set", "eval_in_stream=true", "--out", str(out)])
   (row,) = json.loads(out.read_text())["results"]
-  assert row["eval_in_stream"] and row["eval_s_per_call"] > 0 and row["eval_drain_s"] > 0
+  assert row["eval_in_stream"] and row["eval_s_per_call"] > 0 and row["evaluated"] is True
+  # the drain's seconds, not a flag (the forty-fifth session's rows had the two swapped)
+  assert type(row["eval_drain_s"]) is float and row["eval_drain_s"] > 0
   prefill = 7 / 4      # the prefill's ticks per env (2 episodes of 7 frames over 2 envs) per collect
   expect = (row["iterations"] * (row["updates_s_per_iteration"] + row["collect_s_per_iteration"])
             + prefill * row["collect_s_per_iteration"] + row["evals"] * row["eval_s_per_call"]
