@@ -21,18 +21,19 @@ def test_logger_writes_strict_jsonl_and_tensorboard(tmp_path):
                 logger.write({"seed": np.int32(seed), "env_steps": jnp.asarray(step),
                               "eval/return": jnp.float32(step / 10 + seed), "loss/kl": np.float64(0.5),
                               "sim": float("nan"), "per_env": np.array([1.0, 2.0]), "task": "walker-walk",
-                              "ok": np.bool_(True)})
+                              "ok": np.bool_(True), "train/return": None})
     lines = (tmp_path / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 4
     first = json.loads(lines[0], parse_constant=lambda c: pytest.fail(f"non-strict JSON {c}"))
     assert first == {"seed": 0, "env_steps": 1000, "eval/return": 100.0, "loss/kl": 0.5, "sim": None,
-                     "per_env": [1.0, 2.0], "task": "walker-walk", "ok": True}
+                     "per_env": [1.0, 2.0], "task": "walker-walk", "ok": True, "train/return": None}
     assert type(first["seed"]) is int and type(first["env_steps"]) is int
     assert logs.read_metrics(str(tmp_path))[3]["eval/return"] == pytest.approx(201.0)
     tb = logs.read_tensorboard_scalars(str(tmp_path))
     assert tb["eval/return/seed1"] == [(1000, pytest.approx(101.0)), (2000, pytest.approx(201.0))]
     assert [s for s, _ in tb["loss/kl/seed0"]] == [1000, 2000]
     assert np.isnan(tb["sim/seed0"][0][1])  # NaN stays visible in TensorBoard
+    assert not any(t.startswith("train/return") for t in tb), sorted(tb)  # None: missing, no point
     assert not any(t.startswith(("task", "per_env", "ok", "seed/", "env_steps")) for t in tb), sorted(tb)
     with logs.RunLogger(str(tmp_path), purge_step=2001) as logger:  # a resume within the same second
         logger.write({"seed": 1, "env_steps": 3000, "eval/return": -1.0})

@@ -229,6 +229,11 @@ def test_evaluations_in_the_stream_log_evaluates_results_and_resume_exactly(tmp_
   loop.run(cfg, plain, **_factories())
   loop.run(config.load("debug", **{**SMALL, **over, "eval_in_stream": True}), full, **_factories())
   a, b = _metrics(plain), _metrics(full)
+  # an iteration in which no episode ended: train/return null in JSON and no TensorBoard point
+  rets = [(r["env_steps"], r["train/return"]) for r in a if r["seed"] == cfg.seed and "train/return" in r]
+  assert any(v is None for _, v in rets) and any(v is not None for _, v in rets), rets
+  tb = logs.read_tensorboard_scalars(plain)
+  assert [s for s, _ in tb[f"train/return/seed{cfg.seed}"]] == [s for s, v in rets if v is not None]
   evals = {(r["seed"], r["iteration"]): r for r in b if "eval/logged_iteration" in r}
   # due after iterations 0, 2, 4 (eval_period 2) and 5 (the last); each takes 2 iterations (6 ticks)
   assert sorted({(it, r["eval/logged_iteration"]) for (_, it), r in evals.items()}) == [(0, 2), (2, 4), (4, 5), (5, 5)]

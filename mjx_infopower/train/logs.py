@@ -5,7 +5,9 @@ object per line and per seed (`seed`, `env_steps`, then namespaced metrics such 
 `sim`, `loss/nwj`), TensorBoard event files under `tensorboard/` with one tag per numeric key and
 seed (`eval/return/seed0`), and videos / images the trainer writes with `write_video` and
 `write_grid_png`. Non-finite floats are written to JSON as `null` (strict JSON; `read_metrics`
-returns them as None) and to TensorBoard as they are, so a NaN loss stays visible there.
+returns them as None) and to TensorBoard as they are, so a NaN loss stays visible there. A None
+value is a missing one (`train/return` of an iteration in which no episode ended): `null` in JSON
+and no TensorBoard point.
 """
 from __future__ import annotations
 
@@ -95,6 +97,8 @@ class RunLogger:
             if key in ("env_steps", "seed") or isinstance(value, (bool, str, list, dict)):
                 continue
             if value is None:  # non-finite in JSON: give TensorBoard the original number
+                if record[key] is None:   # missing, not a number
+                    continue
                 raw = to_python_raw(record[key])
                 if raw is None:
                     continue
