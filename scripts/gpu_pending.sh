@@ -6,7 +6,7 @@
 # collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
 # conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
-# one seed with --eval-in-stream) with
+# one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -200,7 +200,19 @@ case "${1:-1}" in
   # try (H200, the last 225 s of its device time) timed the updates (first call 53.9 s, then
   # 0.973 s per 100) and was cut in the collect program's first call, >150 s in: this part gets a
   # call of its own; part 11's first row, on the same warm machine, is its baseline.
+  # Measured (H100, forty-sixth session, 486 s): 25.6 min per 1M (updates 1.029 s, collection
+  # 0.490 s, 0.028 s per evaluation, one 6.45 s drain); part 11's row without: collection 0.491 s.
   walker_train 560 1 2 train_stream_s1_evalin.json --set envs_per_seed=16 --set collect_steps=31 \
+    --set eval_in_stream=true
+  ;;
+14)
+  # 11's 8-seed row with the evaluations in the stream: the 8-seed projection with its
+  # evaluations (part 11's 8-seed row measured 97.0 min per 1M without them on an H100, forty-sixth
+  # session: updates 5.273 s, collection 0.526 s per iteration; its eval-program step was cut in
+  # that program's compile). Prediction: on an H100 97.0 + ~0.2 min (collection +0-3% with 16 eval
+  # envs beside the 128; one ~6.5 s drain): the 90 min target missed; on an H200 (its 8-seed update
+  # 45.2 ms in bench_agent, thirty-ninth session, ~47 ms inside the program) ~88 min, met.
+  walker_train 560 8 2 train_stream_s8_evalin.json --set envs_per_seed=16 --set collect_steps=31 \
     --set eval_in_stream=true
   ;;
 12)
