@@ -6,7 +6,8 @@
 # collected at once per iteration; 9 = 8 at 8 seeds; 10 = the padded MLP widths, dense_align, the padded first
 # conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
-# one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream) with
+# one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
+# starts it, `mjx-infopower train`, its memory checks and iteration times) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -214,6 +215,21 @@ case "${1:-1}" in
   # 45.2 ms in bench_agent, thirty-ninth session, ~47 ms inside the program) ~88 min, met.
   walker_train 560 8 2 train_stream_s8_evalin.json --set envs_per_seed=16 --set collect_steps=31 \
     --set eval_in_stream=true
+  ;;
+15)
+  # 14's run as `mjx-infopower train` starts it (bench_train.py skips the memory checks): 8 seeds,
+  # 1M env steps, the replay the whole run (501,008 frames a seed: 5.75 GiB, 46 GiB for the 8). On
+  # the CPU the pre-compile estimate is 64.9 GiB a device with the CPU's patch convs, ~51 GiB with
+  # the GPU's seedloop (an H100's limit 59.4 GiB, budget 90% = 53.5); then XLA's figure of each
+  # compiled program is checked. Prediction: it starts (the 8-seed bench ran in the same memory),
+  # the start-up line names each program's GiB; iterations ~5.9 s (part 11: 5.80 s + the groups'
+  # start / finish). If it refuses, the message names the largest seed count and capacity.
+  # SIGKILL: no checkpoint on exit (46 GiB of replay on a 64 GiB disk)
+  timeout -s KILL 540 mjx-infopower train --task walker-walk --variant infopower-nwj --distractor natural \
+    --seeds 8 --env-steps 1000000 --envs-per-seed 16 --collect-steps 31 --eval-in-stream \
+    --agent compute_dtype=bfloat16 --agent scan_unroll=15 --agent hoist_scan_grads=true \
+    --checkpoint-every 1000000 --logdir /tmp/s8_train
+  cp /tmp/s8_train/metrics.jsonl "$OUT/train_cli_s8_metrics.jsonl" 2>/dev/null
   ;;
 12)
   # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of
