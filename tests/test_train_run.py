@@ -1,6 +1,7 @@
 """The host loop on the fake env/agent: existing logdir refused, memory estimate refuses an oversize
 run, SIGKILL after a checkpoint + --resume gives the same metrics.jsonl as an uninterrupted run
 (subprocesses), corrupt / incompatible checkpoints give a clear error and overwrite nothing."""
+import errno
 import json
 import os
 import shutil
@@ -126,6 +127,45 @@ def test_a_checkpoint_with_zero_size_arrays_and_a_none_field_round_trips(tmp_pat
   back = checkpoint.restore(path, jax.eval_shape(lambda: state))
   assert back.none is None and back.b["empty"].shape == (2, 0)
   jax.tree.map(np.testing.assert_array_equal, back, state)
+
+
+def test_a_full_disk_stops_the_save_with_its_figures_and_keeps_the_older_checkpoint(tmp_path, monkeypatch):
+  """A save that finds the disk full (orbax's error, as a 1.3 MB tmpfs gave it here) removes what it
+  wrote and says what is free, the state's size and the checkpoint --resume continues from; the
+  start-up warning counts the checkpoints still to be written."""
+  import jax.numpy as jnp
+  import orbax.checkpoint as ocp
+
+  cfg = config.load("debug")
+  state = {"replay": jnp.zeros((64, 8, 8, 3), jnp.uint8), "w": jnp.ones(16)}
+  first = checkpoint.save(str(tmp_path), state, 1, 40, cfg, 1)
+  real_save = ocp.StandardCheckpointer.save
+
+  def full_disk(self, path, item, *a, **k):
+    os.makedirs(path + ".orbax-checkpoint-tmp")        # what orbax had written when it failed
+    raise ValueError(f'RESOURCE_EXHAUSTED: Error writing "w/0.0" in OCDBT database at local file '
+                     f'"{path}.orbax-checkpoint-tmp/ocdbt.process_0/": Failed to write 458910 bytes to '
+                     "file 8: No space left on device [os_error_code='28']")
+
+  monkeypatch.setattr(ocp.StandardCheckpointer, "save", full_disk)
+  with pytest.raises(checkpoint.CheckpointWriteError, match=r"no space left on device writing "
+                     r"checkpoint .*iter_00000002 .*GiB free.*iter_00000001 \(iteration 1, 40 env steps\)"
+                     r".*--resume") as e:
+    checkpoint.save(str(tmp_path), state, 2, 80, cfg, 1)
+  assert e.value.errno == errno.ENOSPC and f"{checkpoint.nbytes(state) / 1024 ** 3:.3g} GiB" in str(e.value)
+  assert [os.path.basename(p) for p in os.listdir(tmp_path / "checkpoints")] == ["iter_00000001"]
+  jax.tree.map(np.testing.assert_array_equal, checkpoint.restore(first, jax.eval_shape(lambda: state)), state)
+  monkeypatch.setattr(ocp.StandardCheckpointer, "save", real_save)
+  # any other orbax failure is not a full disk: it goes up as it was
+  monkeypatch.setattr(ocp.StandardCheckpointer, "save", lambda *a, **k: (_ for _ in ()).throw(ValueError("other")))
+  with pytest.raises(ValueError, match="^other$"):
+    checkpoint.save(str(tmp_path), state, 3, 120, cfg, 1)
+  # the warning: KEEP + 1 states less the complete checkpoints there (one here)
+  gib = 1024 ** 3
+  monkeypatch.setattr(checkpoint.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(0, 0, int(2.5 * gib)))
+  assert checkpoint.disk_warning(str(tmp_path), gib) is None          # (2 + 1 - 1) x 1 GiB fit
+  w = checkpoint.disk_warning(str(tmp_path / "new"), gib)              # 3 x 1 GiB do not
+  assert w and "2.5 GiB free" in w and "up to 3 GiB" in w, w
 
 
 def test_existing_logdir_is_refused(tmp_path):

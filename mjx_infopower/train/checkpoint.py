@@ -5,12 +5,17 @@ renamed when complete) and `.../meta.json` (iteration, env steps, resolved confi
 and atomically, so a checkpoint without `meta.json` (killed mid-save) is ignored. The newest
 `KEEP` checkpoints are kept. Restoring checks the config first (every field but
 `config.RESUMABLE_FIELDS` must match) and wraps any orbax failure in `CheckpointError`; the caller
-restores before touching the run directory, so a bad checkpoint overwrites nothing.
+restores before touching the run directory, so a bad checkpoint overwrites nothing. A save that
+runs out of disk space removes what it wrote and raises `CheckpointWriteError`, naming the space
+free, the state's size and the newest complete checkpoint (intact: --resume continues from it);
+`disk_warning` says at start-up when the checkpoints may not fit (orbax compresses: the replay's
+unwritten part costs ~nothing, so the uncompressed size is an upper bound).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import math
 import os
@@ -34,6 +39,50 @@ class CheckpointError(RuntimeError):
   """A checkpoint that cannot be resumed from (corrupt, incomplete or made by another config)."""
 
 
+class CheckpointWriteError(OSError):
+  """A checkpoint that could not be written for want of disk space; the older ones are intact."""
+
+
+GiB = 1024 ** 3
+
+
+def _no_space(e: BaseException) -> bool:
+  """Whether `e` is a write that found the disk full (orbax / tensorstore raise a ValueError
+  "RESOURCE_EXHAUSTED: ... No space left on device [os_error_code='28']")."""
+  return ((isinstance(e, OSError) and e.errno == errno.ENOSPC)
+          or "No space left on device" in str(e) or "os_error_code='28'" in str(e))
+
+
+def _free_bytes(path: str) -> int:
+  """Free bytes on the file system of `path` (or of its nearest existing parent)."""
+  path = os.path.abspath(path)
+  while not os.path.exists(path):
+    path = os.path.dirname(path)
+  return shutil.disk_usage(path).free
+
+
+def nbytes(state) -> int:
+  """The state's bytes before compression (every array leaf)."""
+  return sum(int(math.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(state)
+             if hasattr(x, "dtype"))
+
+
+def disk_warning(logdir: str, state_bytes: int) -> str | None:
+  """A warning when the file system of `logdir` has less free space than the checkpoints still to
+  be written may take before pruning: `KEEP` + 1 states less the complete ones already there
+  (each at most `state_bytes`, uncompressed). None when they fit."""
+  have = min(len(complete(logdir)), KEEP)
+  need = (KEEP + 1 - have) * state_bytes
+  free = _free_bytes(logdir)
+  if free >= need:
+    return None
+  return (f"[train] warning: {free / GiB:.3g} GiB free for {_dir(logdir)}, and its checkpoints may "
+          f"take up to {need / GiB:.3g} GiB ({KEEP} kept + the one being written, "
+          f"{state_bytes / GiB:.3g} GiB each before compression; the replay compresses as far as "
+          "it is unwritten): a save that finds the disk full stops the run, its newest checkpoint "
+          "intact")
+
+
 def _dir(logdir: str) -> str:
   return os.path.join(os.path.abspath(logdir), DIR)
 
@@ -49,9 +98,28 @@ def save(logdir: str, state, iteration: int, env_steps: int, cfg: config_lib.Tra
       shutil.rmtree(path)
     sharding.sync("mjx_infopower_checkpoint_clear")
   ckptr = ocp.StandardCheckpointer()
-  ckptr.save(os.path.join(path, "state"), _without_empty(state))
-  ckptr.wait_until_finished()
-  ckptr.close()
+  try:
+    ckptr.save(os.path.join(path, "state"), _without_empty(state))
+    ckptr.wait_until_finished()
+  except Exception as e:
+    if not _no_space(e):
+      raise
+    if jax.process_index() == 0:
+      shutil.rmtree(path, ignore_errors=True)     # the part written: it would hold the space
+    try:
+      last, meta = latest(logdir)
+      newest = f"{last} (iteration {meta['iteration']}, {meta['env_steps']} env steps)"
+    except CheckpointError:
+      newest = "none, so --resume starts the run over"
+    raise CheckpointWriteError(
+        errno.ENOSPC,
+        f"no space left on device writing checkpoint {path} ({_free_bytes(path) / GiB:.3g} GiB free "
+        f"there; the state is {nbytes(state) / GiB:.3g} GiB before compression, and {KEEP} "
+        f"checkpoints are kept besides the one being written). The newest complete checkpoint is "
+        f"{newest}; metrics.jsonl keeps its records. Free space (or move the run directory) and "
+        "run again with --resume") from e
+  finally:
+    ckptr.close()
   if jax.process_index() == 0:
     meta = {"iteration": iteration, "env_steps": env_steps, "capacity": capacity,
             "config": dataclasses.asdict(cfg), "xla_flags": os.environ.get("XLA_FLAGS", "")}

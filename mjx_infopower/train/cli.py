@@ -172,8 +172,9 @@ def apply_fast_compile(args: argparse.Namespace) -> None:
   print(f"[train] fast compile: XLA_FLAGS={flags!r} (--no-fast-compile for XLA's default)", flush=True)
 
 
-# What a bad config, logdir or checkpoint raises: printed as one line with exit status 2 (train, sweep)
-USER_ERRORS = (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError)
+# What a bad config, logdir or checkpoint (or a full disk) raises: printed as one line with exit status 2 (train, sweep)
+USER_ERRORS = (ValueError, MemoryError, FileExistsError, FileNotFoundError, checkpoint.CheckpointError,
+               checkpoint.CheckpointWriteError)
 
 
 def main(args: argparse.Namespace) -> int:

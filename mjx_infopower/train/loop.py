@@ -162,6 +162,9 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   limit, source = memory.device_limit_bytes(cfg, num_devices=mesh.local_mesh.devices.size)
   total_dev = len(jax.devices())
   memory.check(cfg, est, limit, source, n_dev, total_dev)
+  disk = checkpoint.disk_warning(logdir, est.state_bytes * cfg.seeds) if main else None
+  if disk:
+    print(disk, flush=True)
 
   compiled_gib: dict = {}
 
