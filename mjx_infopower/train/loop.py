@@ -114,7 +114,7 @@ def _records(cfg, env_steps, iteration, metrics: dict, extra: dict) -> list[dict
     if cfg.per_seed:
       rec.update({f"hp/{k}": v[i] for k, v in cfg.per_seed.items()})
     rec.update({k: float(v[i]) for k, v in metrics.items()})
-    if "train/return" in rec and math.isnan(rec["train/return"]):
+    if cfg.streaming and "train/return" in rec and math.isnan(rec["train/return"]):
       rec["train/return"] = None     # no episode ended in the iteration: missing (no TensorBoard point)
     rec.update(extra)
     out.append(rec)
