@@ -218,18 +218,21 @@ case "${1:-1}" in
   ;;
 15)
   # 14's run as `mjx-infopower train` starts it (bench_train.py skips the memory checks): 8 seeds,
-  # 1M env steps, the replay the whole run (501,008 frames a seed: 5.75 GiB, 46 GiB for the 8). On
-  # the CPU the pre-compile estimate is 64.9 GiB a device with the CPU's patch convs, ~51 GiB with
-  # the GPU's seedloop (an H100's limit 59.4 GiB, budget 90% = 53.5); then XLA's figure of each
-  # compiled program is checked. Prediction: it starts (the 8-seed bench ran in the same memory),
-  # the start-up line names each program's GiB; iterations ~5.9 s (part 11: 5.80 s + the groups'
-  # start / finish). If it refuses, the message names the largest seed count and capacity.
-  # SIGKILL: no checkpoint on exit (46 GiB of replay on a 64 GiB disk)
-  timeout -s KILL 540 mjx-infopower train --task walker-walk --variant infopower-nwj --distractor natural \
-    --seeds 8 --env-steps 1000000 --envs-per-seed 16 --collect-steps 31 --eval-in-stream \
-    --agent compute_dtype=bfloat16 --agent scan_unroll=15 --agent hoist_scan_grads=true \
-    --checkpoint-every 1000000 --logdir /tmp/s8_train
-  cp /tmp/s8_train/metrics.jsonl "$OUT/train_cli_s8_metrics.jsonl" 2>/dev/null
+  # 1M env steps, the replay the whole run (501,008 frames a seed: 5.75 GiB, 46 GiB for the 8).
+  # The pre-compile estimate (CPU-side, with the GPU's seedloop convs) is ~51 GiB a device; XLA's
+  # buffer assignment of the 8-seed bf16 update compiled offline for an H100
+  # (scripts/hlo_offline.py, forty-sixth session) has 11.05 GiB of temporaries, so the compiled
+  # check counts ~58 GiB against 90% of the H100's 59.4 GiB (JAX's default preallocation, 0.75).
+  # Prediction: at the default fraction it refuses once compiled, naming 7 seeds and
+  # XLA_PYTHON_CLIENT_MEM_FRACTION; at 0.9 (71.3 GiB) it starts, the start-up line names each
+  # program's GiB, and iterations take ~5.9 s (part 11: 5.80 s + the groups' start / finish).
+  # SIGKILL: no checkpoint on exit (46 GiB of replay on a 64 GiB disk).
+  S8="python3 -m mjx_infopower.cli train --task walker-walk --variant infopower-nwj --distractor natural --seeds 8
+    --env-steps 1000000 --envs-per-seed 16 --collect-steps 31 --eval-in-stream --agent compute_dtype=bfloat16
+    --agent scan_unroll=15 --agent hoist_scan_grads=true --checkpoint-every 1000000"
+  timeout -s KILL 290 $S8 --logdir /tmp/s8_default
+  env XLA_PYTHON_CLIENT_MEM_FRACTION=0.9 timeout -s KILL 290 $S8 --logdir /tmp/s8_frac90
+  cp /tmp/s8_frac90/metrics.jsonl "$OUT/train_cli_s8_metrics.jsonl" 2>/dev/null
   ;;
 12)
   # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of

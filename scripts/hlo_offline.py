@@ -10,7 +10,8 @@ calls. Needs jax's CUDA plugin in its own environment (no GPU, no driver):
         scripts/hlo_offline.py --seeds 0 --dtype bfloat16 --set scan_unroll=15 --out one.json
 
 Writes the optimised HLO beside --out (`.hlo.txt`, readable by `profile_agent.py --hlo-kernels`)
-and a JSON of the counts by region. The compile skips autotuning (no device), so XLA's GEMM and
+and a JSON of the counts by region and of XLA's buffer assignment (argument / output / alias /
+temp bytes: what the training program's compiled memory check reads on a GPU). The compile skips autotuning (no device), so XLA's GEMM and
 conv algorithm picks may differ from a real GPU's; the fusion decisions, and so the count, are the
 compiler's own. Checked against the thirty-sixth session's real H100 HLO (8 seeds, bf16,
 seedloop, no unroll; GPU jax 0.11.2): docs/PERF_NOTES.md, thirty-ninth session.
@@ -66,7 +67,15 @@ def compile_update(variant, seeds, dtype, overrides, batch=50, length=50, image=
   b = jax.eval_shape(lambda k: random_batch(k, seeds, batch, length, image, action_size),
                      jax.random.PRNGKey(1))
   on_gpu = lambda t: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=rep), t)
-  return run.lower(on_gpu(ts), on_gpu(b), on_gpu(keys)).compile().as_text()
+  exe = run.lower(on_gpu(ts), on_gpu(b), on_gpu(keys)).compile()
+  return exe.as_text(), memory_bytes(exe)
+
+
+def memory_bytes(exe) -> dict:
+  """XLA's buffer assignment of the compiled update (`memory_analysis()`, bytes): what
+  `train/memory.py`'s compiled check reads on a real GPU."""
+  ma = exe.memory_analysis()
+  return {k: int(getattr(ma, f"{k}_size_in_bytes")) for k in ("argument", "output", "alias", "temp")}
 
 
 def main(argv=None):
@@ -84,7 +93,7 @@ def main(argv=None):
   overrides = cli.parse_overrides(args.set)
   agents_config._gpu = lambda: True   # the "auto" choices (conv_impl, alignments) as a GPU makes them
   t0 = time.perf_counter()
-  text = compile_update(args.variant, args.seeds, args.dtype, overrides)
+  text, mem = compile_update(args.variant, args.seeds, args.dtype, overrides)
   compile_s = time.perf_counter() - t0
   with open(hlo_path, "w") as f:
     f.write(text)
@@ -94,10 +103,12 @@ def main(argv=None):
         f"update (H100 target, compiled here in {compile_s:.0f} s, jax {jax.__version__})")
   for r, k in kernels.items():
     print(f"  {r:14s} {k:7d}")
+  print("  memory (GiB): " + ", ".join(f"{k} {v / 1024 ** 3:.3f}" for k, v in mem.items()))
   with open(args.out, "w") as f:
     json.dump({"variant": args.variant, "seeds": args.seeds, "dtype": args.dtype,
                "overrides": overrides, "jax": jax.__version__, "target": "H100 (deviceless)",
-               "kernels": total, "by_region": kernels, "compile_s": compile_s}, f, indent=1)
+               "kernels": total, "by_region": kernels, "compile_s": compile_s, "memory_bytes": mem},
+              f, indent=1)
 
 
 if __name__ == "__main__":

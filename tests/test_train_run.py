@@ -432,6 +432,24 @@ def test_memory_suggestions_fit_and_are_the_largest():
       assert est(cap, spd).per_device <= memory.HEADROOM * limit < est(cap + step, spd).per_device
 
 
+def test_a_gpu_refusal_names_the_preallocated_fraction(monkeypatch):
+  """On a GPU the limit is JAX's preallocated share of the card: the refusal says how to raise it."""
+  from types import SimpleNamespace
+  from mjx_infopower.train import memory
+  e = memory.Estimate(state_bytes=10 * memory.GiB, replay_bytes=9 * memory.GiB, activation_bytes=memory.GiB,
+                      frame_bytes=12_288, seeds_per_device=8)
+  cfg = SimpleNamespace(seeds=8, streaming=False, envs_per_seed=1)
+  monkeypatch.delenv("XLA_PYTHON_CLIENT_MEM_FRACTION", raising=False)
+  with pytest.raises(MemoryError, match=r"XLA_PYTHON_CLIENT_MEM_FRACTION=0.75 \(the default\): a larger one"):
+    memory.check(cfg, e, 60 * memory.GiB, "gpu memory_stats()['bytes_limit']", 1)
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.8")
+  with pytest.raises(MemoryError, match=r"MEM_FRACTION=0.8: a larger"):
+    memory.check(cfg, e, 60 * memory.GiB, "gpu memory_stats()['bytes_limit']", 1)
+  with pytest.raises(MemoryError) as err:                     # the host's RAM: nothing to raise
+    memory.check(cfg, e, 60 * memory.GiB, "host RAM", 1)
+  assert "MEM_FRACTION" not in str(err.value)
+
+
 def test_activation_estimate_follows_the_encoder():
   from mjx_infopower.train import memory
   # The paper's encoder at 64x64: outputs 31, 14, 6, 2 px; per layer out*(c + 16 c_in) floats:

@@ -188,7 +188,20 @@ def check(cfg, est: Estimate, limit_bytes: int, source: str, num_devices: int,
          if max_seeds > 0 and total_devices > 1 else "")
       + f"; largest replay capacity that fits {_seeds(cfg.seeds)}: {cap_text}"
       + (f". The distractor videos alone ({est.shared_bytes / GiB:.3f} GiB, on every device) use the "
-         f"budget up: fewer or shorter videos in --video-dir" if est.shared_bytes >= budget else ""))
+         f"budget up: fewer or shorter videos in --video-dir" if est.shared_bytes >= budget else "")
+      + _limit_hint(source))
+
+
+def _limit_hint(source: str) -> str:
+  """How to raise a GPU's limit, which is the share of the card JAX preallocates (an 8-seed 1M
+  walker run on an H100 needs ~58 GiB by XLA's count, and 0.75 of the card is 59.4)."""
+  if not source.startswith("gpu memory_stats") or \
+      os.environ.get("XLA_PYTHON_CLIENT_PREALLOCATE", "").lower() == "false":
+    return ""
+  frac = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION")
+  return (". That limit is the share of the card JAX preallocates, XLA_PYTHON_CLIENT_MEM_FRACTION="
+          f"{frac if frac else '0.75 (the default)'}: a larger one (e.g. 0.9, with nothing else on "
+          "the card) raises it")
 
 
 def compiled_temp_bytes(executable) -> int | None:
