@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import types
 
 import jax
 import numpy as np
@@ -139,7 +140,6 @@ def test_a_full_disk_stops_the_save_with_its_figures_and_keeps_the_older_checkpo
   cfg = config.load("debug")
   state = {"replay": jnp.zeros((64, 8, 8, 3), jnp.uint8), "w": jnp.ones(16)}
   first = checkpoint.save(str(tmp_path), state, 1, 40, cfg, 1)
-  real_save = ocp.StandardCheckpointer.save
 
   def full_disk(self, path, item, *a, **k):
     os.makedirs(path + ".orbax-checkpoint-tmp")        # what orbax had written when it failed
@@ -155,14 +155,13 @@ def test_a_full_disk_stops_the_save_with_its_figures_and_keeps_the_older_checkpo
   assert e.value.errno == errno.ENOSPC and f"{checkpoint.nbytes(state) / 1024 ** 3:.3g} GiB" in str(e.value)
   assert [os.path.basename(p) for p in os.listdir(tmp_path / "checkpoints")] == ["iter_00000001"]
   jax.tree.map(np.testing.assert_array_equal, checkpoint.restore(first, jax.eval_shape(lambda: state)), state)
-  monkeypatch.setattr(ocp.StandardCheckpointer, "save", real_save)
   # any other orbax failure is not a full disk: it goes up as it was
   monkeypatch.setattr(ocp.StandardCheckpointer, "save", lambda *a, **k: (_ for _ in ()).throw(ValueError("other")))
   with pytest.raises(ValueError, match="^other$"):
     checkpoint.save(str(tmp_path), state, 3, 120, cfg, 1)
   # the warning: KEEP + 1 states less the complete checkpoints there (one here)
   gib = 1024 ** 3
-  monkeypatch.setattr(checkpoint.shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(0, 0, int(2.5 * gib)))
+  monkeypatch.setattr(checkpoint.shutil, "disk_usage", lambda p: types.SimpleNamespace(free=int(2.5 * gib)))
   assert checkpoint.disk_warning(str(tmp_path), gib) is None          # (2 + 1 - 1) x 1 GiB fit
   w = checkpoint.disk_warning(str(tmp_path / "new"), gib)              # 3 x 1 GiB do not
   assert w and "2.5 GiB free" in w and "up to 3 GiB" in w, w
