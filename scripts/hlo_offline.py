@@ -13,8 +13,9 @@ Writes the optimised HLO beside --out (`.hlo.txt`, readable by `profile_agent.py
 and a JSON of the counts by region and of XLA's buffer assignment (argument / output / alias /
 temp bytes: what the training program's compiled memory check reads on a GPU). The compile skips
 autotuning (no device), so XLA's GEMM and conv algorithm picks may differ from a real GPU's; the
-fusion decisions, and so the count, are the compiler's own. Checked against the thirty-sixth session's real H100 HLO (8 seeds, bf16,
-seedloop, no unroll; GPU jax 0.11.2): docs/PERF_NOTES.md, thirty-ninth session.
+fusion decisions, and so the count, are the compiler's own. Checked against the thirty-sixth
+session's real H100 HLO (8 seeds, bf16, seedloop, no unroll; GPU jax 0.11.2): docs/PERF_NOTES.md,
+thirty-ninth session.
 """
 
 from __future__ import annotations

@@ -136,6 +136,7 @@ def test_a_full_disk_stops_the_save_with_its_figures_and_keeps_the_older_checkpo
   start-up warning counts the checkpoints still to be written."""
   import jax.numpy as jnp
   import orbax.checkpoint as ocp
+  from mjx_infopower.train import memory
 
   cfg = config.load("debug")
   state = {"replay": jnp.zeros((64, 8, 8, 3), jnp.uint8), "w": jnp.ones(16)}
@@ -152,7 +153,7 @@ def test_a_full_disk_stops_the_save_with_its_figures_and_keeps_the_older_checkpo
                      r"checkpoint .*iter_00000002 .*GiB free.*iter_00000001 \(iteration 1, 40 env steps\)"
                      r".*--resume") as e:
     checkpoint.save(str(tmp_path), state, 2, 80, cfg, 1)
-  assert e.value.errno == errno.ENOSPC and f"{checkpoint.nbytes(state) / 1024 ** 3:.3g} GiB" in str(e.value)
+  assert e.value.errno == errno.ENOSPC and f"{memory.nbytes(state) / memory.GiB:.3g} GiB" in str(e.value)
   assert [os.path.basename(p) for p in os.listdir(tmp_path / "checkpoints")] == ["iter_00000001"]
   jax.tree.map(np.testing.assert_array_equal, checkpoint.restore(first, jax.eval_shape(lambda: state)), state)
   # any other orbax failure is not a full disk: it goes up as it was

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
 from mjx_infopower.train import config as config_lib
+from mjx_infopower.train.memory import GiB, nbytes
 from mjx_infopower.train import sharding
 
 DIR = "checkpoints"
@@ -43,9 +44,6 @@ class CheckpointWriteError(OSError):
   """A checkpoint that could not be written for want of disk space; the older ones are intact."""
 
 
-GiB = 1024 ** 3
-
-
 def _no_space(e: BaseException) -> bool:
   """Whether `e` is a write that found the disk full (orbax / tensorstore raise a ValueError
   "RESOURCE_EXHAUSTED: ... No space left on device [os_error_code='28']")."""
@@ -59,12 +57,6 @@ def _free_bytes(path: str) -> int:
   while not os.path.exists(path):
     path = os.path.dirname(path)
   return shutil.disk_usage(path).free
-
-
-def nbytes(state) -> int:
-  """The state's bytes before compression (every array leaf)."""
-  return sum(int(math.prod(x.shape)) * x.dtype.itemsize for x in jax.tree.leaves(state)
-             if hasattr(x, "dtype"))
 
 
 def disk_warning(logdir: str, state_bytes: int) -> str | None:

@@ -101,9 +101,10 @@ def device_limit_bytes(cfg, device=None, num_devices: int = 1) -> tuple[int, str
              "config against one")
 
 
-def _nbytes(tree) -> int:
-  # each array once (the train and eval envs may share one)
-  leaves = {id(x): x for x in jax.tree.leaves(tree)}.values()
+def nbytes(tree) -> int:
+  """Bytes of a tree's arrays (or ShapeDtypeStructs), uncompressed, each array once (the train
+  and eval envs may share one)."""
+  leaves = {id(x): x for x in jax.tree.leaves(tree) if hasattr(x, "dtype")}.values()
   return sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize for x in leaves)
 
 
@@ -134,8 +135,8 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
   """Bytes per seed of one seed's `RunState` `shapes` (ShapeDtypeStructs, e.g. from
   `jax.eval_shape(init_fn, key, hparams)`: nothing allocated) and of one iteration's activations;
   `shared`, the programs' replicated inputs (arrays or shapes), counted once per device."""
-  state_bytes = _nbytes(shapes)
-  replay_bytes = _nbytes(shapes.replay)
+  state_bytes = nbytes(shapes)
+  replay_bytes = nbytes(shapes.replay)
   frame_bytes = replay_bytes // shapes.replay.obs.shape[0]
   pixels = cfg.image_size * cfg.image_size * 3
   rollout_frames = cfg.frames_per_iteration(episode_len) + cfg.eval_episodes * (episode_len + 1)
@@ -144,7 +145,7 @@ def estimate(cfg, shapes, episode_len: int, num_devices: int, shared=None) -> Es
                   activation_bytes=int(EARLY_SHARE * update_activation_bytes(cfg)) + rollout_act,
                   frame_bytes=frame_bytes,
                   seeds_per_device=math.ceil(cfg.seeds / num_devices),
-                  shared_bytes=_nbytes(shared) if shared is not None else 0,
+                  shared_bytes=nbytes(shared) if shared is not None else 0,
                   min_capacity=(cfg.envs_per_seed * max(cfg.prefill_ticks(episode_len), cfg.collect_steps, cfg.seq_len)
                                 if cfg.streaming else max(cfg.envs_per_seed * (episode_len + 1), cfg.seq_len)))
 

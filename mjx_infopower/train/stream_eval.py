@@ -10,7 +10,8 @@ Layout: the stream's env states (`RunState.stream["env"]`) are [K + G*N]: the K 
 then G groups of N = `eval_episodes` eval envs on the test split of one `split="train+test"` env
 (reset with `split=1`; its auto-resets keep it). `EvalStream` (`RunState.stream["eval"]`) holds
 the rest of each group: the parameter snapshot, the actor carries, returns, agent steps, and
-episode 0's rows (for `sim` and the mp4). G = `config.eval_groups`: evaluations overlap when one takes longer than `eval_period`.
+episode 0's rows (for `sim` and the mp4). G = `config.eval_groups`: evaluations overlap when one
+takes longer than `eval_period`.
 
 A group's life (the host loop, loop.py, drives it):
 - `start` when an evaluation is due: the current parameters are snapshotted and the group's N
