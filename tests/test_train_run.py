@@ -168,6 +168,22 @@ def test_a_full_disk_stops_the_save_with_its_figures_and_keeps_the_older_checkpo
   assert w and "2.5 GiB free" in w and "up to 3 GiB" in w, w
 
 
+def test_a_run_stopped_before_its_first_evaluation_summarises_without_a_curve(tmp_path, capsys):
+  """SIGTERM in the first iterations (an evaluation in the stream takes ~17 on walker): the
+  summary is written and the stop ends cleanly, with no curve to draw (it raised before)."""
+  cfg = config.load("debug", **SMALL)
+  logdir = str(tmp_path / "run")
+  with logs.RunLogger(logdir, tensorboard=False) as log:
+    for seed in range(cfg.seeds):
+      log.write({"seed": seed, "env_steps": 24, "iteration": 1, "train/return": None, "loss/kl": 1.0})
+  summary = loop._summarise(cfg, logdir, 1, 5, {"train/return": None}, [2.0])
+  assert summary["finished"] is False and summary["eval/return"] == [] and summary["eval/return_mean"] is None
+  assert json.load(open(os.path.join(logdir, "summary.json"))) == summary
+  assert not os.path.exists(os.path.join(logdir, "curves.png"))
+  out = capsys.readouterr().out
+  assert "no evaluation logged yet: curves.png not written" in out and "done 1/5 iterations" in out
+
+
 def test_existing_logdir_is_refused(tmp_path):
   (tmp_path / "metrics.jsonl").write_text("precious\n")
   cfg = config.load("debug", **SMALL)

@@ -427,9 +427,17 @@ def _summarise(cfg, logdir, it, n_iter, last, durations) -> dict:
   with open(tmp, "w") as f:
     json.dump(summary, f, indent=1)
   os.replace(tmp, os.path.join(logdir, "summary.json"))
-  plots.learning_curves([logdir], os.path.join(logdir, "curves.png"), y=["eval/return", "sim"],
-                        title=f"{cfg.task} / {cfg.distractor}")
+  # A run stopped before its first evaluation was logged (SIGTERM or Ctrl-C in the first
+  # iterations; in the stream an evaluation takes ~17 of them) has no curve to draw: say so, do
+  # not fail the stop that has just checkpointed
+  curves = any(np.isfinite(r[k]) for r in evals for k in ("eval/return", "sim")
+               if isinstance(r.get(k), (int, float)))
+  if curves:
+    plots.learning_curves([logdir], os.path.join(logdir, "curves.png"),
+                          y=["eval/return", "sim"], title=f"{cfg.task} / {cfg.distractor}")
+  else:
+    print("[train] no evaluation logged yet: curves.png not written", flush=True)
   print(plots.summary(records), flush=True)
-  print(f"[train] done {it}/{n_iter} iterations; run dir {logdir} (metrics.jsonl, curves.png, "
-        f"videos/, checkpoints/, summary.json)", flush=True)
+  print(f"[train] done {it}/{n_iter} iterations; run dir {logdir} (metrics.jsonl, "
+        f"{'curves.png, ' if curves else ''}videos/, checkpoints/, summary.json)", flush=True)
   return summary
