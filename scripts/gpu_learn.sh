@@ -16,6 +16,9 @@
 # between the watch loop's checks, 15).
 set -u
 budget=$1; shift
+# NO_PRELUDE=1 skips the prelude: for the CPU test of this script. On the GPU machine the prelude
+# takes ~3 s and sets PYTHONPATH, without which a runner started by this call cannot import
+# mujoco (the forty-seventh session lost a call so: start_runner now checks first)
 [ -n "${NO_PRELUDE:-}" ] || source scripts/gpu_prelude.sh   # GPU machine: wheels, dm_control
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT" runs/learn
 STEPS=${STEPS:-100000}; SEEDS=${SEEDS:-4}; EXTRA=${EXTRA:-}; PARALLEL=${PARALLEL:-}
@@ -58,6 +61,10 @@ done
 start_runner() {   # start_runner NAME RUN [RUN ...]: one detached runner doing its RUNs in order
   local name=$1; shift
   runner_alive "$name" && return
+  python3 -c "import mujoco, mjx_infopower" 2>/dev/null || {
+    echo "not starting runner $name: python3 cannot import mujoco or mjx_infopower here" \
+      "(PYTHONPATH=${PYTHONPATH:-unset}; on the GPU machine source scripts/gpu_prelude.sh," \
+      "i.e. leave NO_PRELUDE unset)"; return 1; }
   cat > /tmp/learn_runner_$name.sh <<RUNNER
 #!/usr/bin/env bash
 echo \$\$ > /tmp/learn_runner_$name.pid

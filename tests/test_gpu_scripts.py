@@ -67,3 +67,19 @@ def test_stop_ends_one_runner_and_leaves_the_other(tmp_path):
   assert not _alive("stubtask-a-none") and not _alive("stubtask-b-none")
   for f in pathlib.Path("/tmp").glob("learn_runner_stubtask-*"):   # the script's runner files
     f.unlink()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="setsid and process groups")
+def test_no_runner_starts_where_python_cannot_import_mujoco(tmp_path):
+  """A call without the prelude's PYTHONPATH on the GPU machine (NO_PRELUDE=1 in a fresh shell):
+  the runner would die at `import mujoco`; the script says so and starts none."""
+  bindir = tmp_path / "bin"
+  bindir.mkdir()
+  (bindir / "python3").write_text("#!/usr/bin/env bash\necho 'ModuleNotFoundError: mujoco' >&2; exit 1\n")
+  (bindir / "python3").chmod(0o755)
+  env = dict(os.environ, PATH=f"{bindir}:{os.environ['PATH']}", NO_PRELUDE="1", PARALLEL="1",
+             POLL="1", OUT=str(tmp_path / "out"))
+  out = _call(tmp_path, env, 5, RUNS[0])
+  assert "not starting runner stubtask-a-none: python3 cannot import mujoco" in out, out
+  assert "runners finished" in out and not _alive("stubtask-a-none"), out
+  assert not (tmp_path / "runs" / "learn" / "stubtask-a-none.log").exists()
