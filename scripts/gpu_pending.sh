@@ -7,7 +7,8 @@
 # conv, conv_in_align, and the 8-seed hoisted scan gradients; 11 = the streaming schedule's
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
 # one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
-# starts it, `mjx-infopower train`, its memory checks and iteration times) with
+# starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
+# 8-seed update) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -233,6 +234,27 @@ case "${1:-1}" in
   timeout -s KILL 290 $S8 --logdir /tmp/s8_default
   env XLA_PYTHON_CLIENT_MEM_FRACTION=0.9 timeout -s KILL 290 $S8 --logdir /tmp/s8_frac90
   cp /tmp/s8_frac90/metrics.jsonl "$OUT/train_cli_s8_metrics.jsonl" 2>/dev/null
+  ;;
+16)
+  # XLA:GPU's own flags on the 8-seed bf16 update (issue 4's 8-seed target: 97.0 min per 1M on an
+  # H100, 52.7 ms per 8-seed update inside the program; 90 min needs <= 48.5 ms). No session has
+  # tried XLA flags but command buffers off (for traces). One process per flag set (XLA_FLAGS is
+  # read once); an unknown flag in this jaxlib fails its row at once. Rows: the default; the
+  # scans' while loops and conditionals recorded into the command buffers (CUDA graphs) too;
+  # cuBLAS for every GEMM instead of Triton's; cuBLASLt (4 x 140 s: the 8-seed update compiled in
+  # ~89 s in bench_train on an H100).
+  # Predictions (H100): default ~52 ms; +WHILE,+CONDITIONAL -0-8% (the update's ~5,600 launches,
+  # ~1-2 us each, are no longer most of the time at 8 seeds, thirty-sixth session's trace);
+  # Triton off +-10% (sign unknown: its GEMMs are 300-320 wide, 2,500-40,000 rows); cuBLASLt
+  # within +-3%. A row under 48.5 ms is then checked inside the program
+  # (bench_train, part 14 with the flags) before it becomes a default.
+  A8="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 --no-single --unroll 15 --hoist 1 --iters 20 --no-flops"
+  for f in "" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" "--xla_gpu_enable_triton_gemm=false" \
+      "--xla_gpu_enable_cublaslt=true"; do
+    n=$(echo "${f:-default}" | tr -c 'a-zA-Z0-9_\n' '_' | sed 's/^__//')
+    echo "== XLA_FLAGS='$f'"
+    env XLA_FLAGS="$f" timeout 140 $A8 --out "$OUT/agent_s8_flags_$n.json"
+  done
   ;;
 12)
   # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of
