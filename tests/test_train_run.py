@@ -176,9 +176,11 @@ def test_a_run_stopped_before_its_first_evaluation_summarises_without_a_curve(tm
   with logs.RunLogger(logdir, tensorboard=False) as log:
     for seed in range(cfg.seeds):
       log.write({"seed": seed, "env_steps": 24, "iteration": 1, "train/return": None, "loss/kl": 1.0})
-  summary = loop._summarise(cfg, logdir, 1, 5, {"train/return": None}, [2.0])
+  summary = loop._summarise(cfg, logdir, 1, 5, {"train/return": float("nan")}, [2.0])
   assert summary["finished"] is False and summary["eval/return"] == [] and summary["eval/return_mean"] is None
-  assert json.load(open(os.path.join(logdir, "summary.json"))) == summary
+  assert summary["train/return_last"] is None       # NaN before any episode ended: strict JSON
+  with open(os.path.join(logdir, "summary.json")) as f:
+    assert json.loads(f.read(), parse_constant=lambda c: pytest.fail(f"{c} in summary.json")) == summary
   assert not os.path.exists(os.path.join(logdir, "curves.png"))
   out = capsys.readouterr().out
   assert "no evaluation logged yet: curves.png not written" in out and "done 1/5 iterations" in out

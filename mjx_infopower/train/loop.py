@@ -423,9 +423,10 @@ def _summarise(cfg, logdir, it, n_iter, last, durations) -> dict:
       "train/return_last": last["train/return"],
       "seconds_per_iteration": float(np.mean(durations)) if durations else None,
   }
+  summary = logs.to_python(summary)   # strict JSON: no NaN (a stop before any iteration)
   tmp = os.path.join(logdir, "summary.json.tmp")
   with open(tmp, "w") as f:
-    json.dump(summary, f, indent=1)
+    json.dump(summary, f, indent=1, allow_nan=False)
   os.replace(tmp, os.path.join(logdir, "summary.json"))
   # A run stopped before its first evaluation was logged (SIGTERM or Ctrl-C in the first
   # iterations; in the stream an evaluation takes ~17 of them) has no curve to draw: say so, do
