@@ -246,7 +246,11 @@ case "${1:-1}" in
   # Predictions (H100): default ~52 ms; +WHILE,+CONDITIONAL -0-8% (the update's ~5,600 launches,
   # ~1-2 us each, are no longer most of the time at 8 seeds, thirty-sixth session's trace);
   # Triton off +-10% (sign unknown: its GEMMs are 300-320 wide, 2,500-40,000 rows); cuBLASLt
-  # within +-3%. A row under 48.5 ms is then checked inside the program
+  # within +-3%. Offline (scripts/hlo_offline.py, the CUDA plugin of jax 0.10.2, H100 target, this
+  # update): the four flag sets all parse; the default's 406 GEMMs are Triton fusions (a real H100's
+  # autotuner kept ~93% so, thirty-ninth session), Triton off makes them cuBLASLt calls with 120
+  # more launches (1,969 -> 2,089: epilogues no longer fused), the other two leave the HLO as it
+  # is (command buffers are formed after it). A row under 48.5 ms is then checked inside the program
   # (bench_train, part 14 with the flags) before it becomes a default.
   A8="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 8 --no-single --unroll 15 --hoist 1 --iters 20 --no-flops"
   for f in "" "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL" "--xla_gpu_enable_triton_gemm=false" \
