@@ -32,6 +32,23 @@ def test_flags_come_from_the_config_dataclass():
   assert debug.batch_size == 3 and debug.updates_per_iter == config.PRESETS["debug"]["updates_per_iter"]
 
 
+def test_agent_flags_merge_into_the_presets_agent_and_the_resumed_runs(tmp_path):
+  """--agent on top of a preset's agent dict changes only its keys (it replaced the whole dict:
+  `--preset debug --agent scan_unroll=5` was a paper-size agent); likewise on --resume."""
+  tiny = config.PRESETS["debug"]["agent"]
+  debug = _parse(["--logdir", "x", "--preset", "debug", "--agent", "scan_unroll=5", "--agent", "units=8"])
+  assert debug.agent == {**tiny, "scan_unroll": 5, "units": 8}
+  stream = _parse(["--logdir", "x", "--preset", "stream", "--agent", "hoist_scan_grads=false"])
+  assert stream.streaming and stream.eval_in_stream and stream.envs_per_seed == 16
+  assert stream.agent == {"compute_dtype": "bfloat16", "scan_unroll": 15, "hoist_scan_grads": False}
+  assert stream.updates_per_iter == 100 and stream.batch_size == 50     # the paper's, as defaults
+  logdir = tmp_path / "run"
+  logdir.mkdir()
+  (logdir / "config.json").write_text(debug.to_json())
+  resumed = _parse(["--logdir", str(logdir), "--resume", "--agent", "units=16"])
+  assert resumed.json_dict() == {**debug.json_dict(), "agent": {**debug.json_dict()["agent"], "units": 16}}
+
+
 def test_key_value_overrides_parse_and_bad_items_name_the_flag():
   assert cli.parse_overrides(["a=1", "b=lax", "c=[1, 2]", "d=x=y"]) == {
       "a": 1, "b": "lax", "c": [1, 2], "d": "x=y"}

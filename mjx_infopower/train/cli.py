@@ -70,7 +70,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
   parser.add_argument("--preset", choices=sorted(config_lib.PRESETS), default=None,
-                      help="named config; flags given explicitly override it")
+                      help="named config (paper, debug, cpu-demo, stream: see train/config.py); "
+                      "flags given explicitly override it, --agent and --per-seed key by key")
   parser.add_argument("--logdir", required=True, help="run directory (refused if it exists, unless --resume)")
   parser.add_argument("--resume", action="store_true", help="continue the run in --logdir from its newest checkpoint")
   parser.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
@@ -128,7 +129,7 @@ def config_from_args(args: argparse.Namespace) -> config_lib.TrainConfig:
   `config.json` with the flags given on top (so `train --logdir X --resume` needs nothing else)."""
   saved = _saved_config(args) if getattr(args, "resume", False) and args.preset is None else None
   if saved is not None:
-    return config_lib.load(None, **{**saved, **overrides_from_args(args)})
+    return config_lib.load(None, **config_lib.merge(saved, overrides_from_args(args)))
   return config_lib.load(args.preset, **overrides_from_args(args))
 
 

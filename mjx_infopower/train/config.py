@@ -280,6 +280,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     # What `make run` runs: small but real, minutes on 2 CPU cores; prints returns, writes a curve
     # PNG and an eval video.
     # Networks about a quarter of the paper's width; updates dominate on CPU (about 2 s each here).
+    # The schedule of BENCHMARKS.md's GPU runs since the forty-fifth session: 16 envs per seed run
+    # on across iterations, 31 ticks each, then the paper's 100 updates (its ratio of updates to
+    # env steps and its policy refresh every ~990 env steps), evaluations in the stream, bf16
+    # compute with scan unroll 15 and hoisted scan gradients. 1M env steps of one seed in 25.6 min
+    # on an H100 with its evaluations; walker-walk infopower-nwj 322.6 at 100k (4 seeds). For a
+    # GPU: on a 2-core CPU the bf16 update is 1.46x slower than float32's (docs/PERF_NOTES.md).
+    "stream": dict(envs_per_seed=16, collect_steps=31, eval_in_stream=True,
+                   agent=dict(compute_dtype="bfloat16", scan_unroll=15, hoist_scan_grads=True)),
     "cpu-demo": dict(task="cartpole-balance", distractor="natural", env_steps=4_000,
                      episode_steps=100, prefill_episodes=3, updates_per_iter=5, batch_size=4,
                      seq_len=16, eval_every=1_000, sim_points=32, checkpoint_every=5, seeds=2,
@@ -288,12 +296,28 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+# Fields holding a dict of sub-fields: an override merges into the base's dict key by key, so
+# `--preset debug --agent scan_unroll=5` keeps the debug preset's tiny networks (it replaced them
+# with the paper's sizes before).
+MERGED_FIELDS = ("agent", "per_seed")
+
+
+def merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+  """`base` with `overrides` on top; the MERGED_FIELDS' dicts are merged, not replaced."""
+  out = dict(base)
+  for key, value in overrides.items():
+    if key in MERGED_FIELDS and isinstance(out.get(key), dict) and isinstance(value, dict):
+      out[key] = {**out[key], **value}
+    else:
+      out[key] = value
+  return out
+
+
 def load(preset: str | None = None, **overrides) -> TrainConfig:
-  """Preset (or paper defaults) with `overrides` applied, checked."""
+  """Preset (or paper defaults) with `overrides` applied (`merge`), checked."""
   base: dict[str, Any] = {}
   if preset is not None:
     if preset not in PRESETS:
       raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
     base = dict(PRESETS[preset])
-  base.update(overrides)
-  return TrainConfig.from_dict(base).check()
+  return TrainConfig.from_dict(merge(base, overrides)).check()
