@@ -277,9 +277,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "debug": dict(task="cartpole-balance", distractor="none", image_size=64, env_steps=200,
                   episode_steps=20, prefill_episodes=2, updates_per_iter=2, batch_size=2, seq_len=8,
                   eval_every=40, sim_points=8, checkpoint_every=1, agent=_TINY_AGENT),
-    # What `make run` runs: small but real, minutes on 2 CPU cores; prints returns, writes a curve
-    # PNG and an eval video.
-    # Networks about a quarter of the paper's width; updates dominate on CPU (about 2 s each here).
     # The schedule of BENCHMARKS.md's GPU runs since the forty-fifth session: 16 envs per seed run
     # on across iterations, 31 ticks each, then the paper's 100 updates (its ratio of updates to
     # env steps and its policy refresh every ~990 env steps), evaluations in the stream, bf16
@@ -288,6 +285,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # GPU: on a 2-core CPU the bf16 update is 1.46x slower than float32's (docs/PERF_NOTES.md).
     "stream": dict(envs_per_seed=16, collect_steps=31, eval_in_stream=True,
                    agent=dict(compute_dtype="bfloat16", scan_unroll=15, hoist_scan_grads=True)),
+    # What `make run` runs: small but real, minutes on 2 CPU cores; prints returns, writes a curve
+    # PNG and an eval video.
+    # Networks about a quarter of the paper's width; updates dominate on CPU (about 2 s each here).
     "cpu-demo": dict(task="cartpole-balance", distractor="natural", env_steps=4_000,
                      episode_steps=100, prefill_episodes=3, updates_per_iter=5, batch_size=4,
                      seq_len=16, eval_every=1_000, sim_points=32, checkpoint_every=5, seeds=2,
