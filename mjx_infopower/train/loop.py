@@ -431,8 +431,7 @@ def _summarise(cfg, logdir, it, n_iter, last, durations) -> dict:
   # A run stopped before its first evaluation was logged (SIGTERM or Ctrl-C in the first
   # iterations; in the stream an evaluation takes ~17 of them) has no curve to draw: say so, do
   # not fail the stop that has just checkpointed
-  curves = any(np.isfinite(r[k]) for r in evals for k in ("eval/return", "sim")
-               if isinstance(r.get(k), (int, float)))
+  curves = any(plots.per_seed_series(records, k) for k in ("eval/return", "sim"))
   if curves:
     plots.learning_curves([logdir], os.path.join(logdir, "curves.png"),
                           y=["eval/return", "sim"], title=f"{cfg.task} / {cfg.distractor}")
