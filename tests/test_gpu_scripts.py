@@ -32,6 +32,16 @@ def _call(cwd, env, budget, *runs, stop=""):
   return out.stdout
 
 
+def _stub_env(tmp_path, python3: str) -> dict:
+  """The script's environment with `python3` (its text) first on PATH, no prelude, PARALLEL."""
+  bindir = tmp_path / "bin"
+  bindir.mkdir()
+  (bindir / "python3").write_text(python3)
+  (bindir / "python3").chmod(0o755)
+  return dict(os.environ, PATH=f"{bindir}:{os.environ['PATH']}", NO_PRELUDE="1", PARALLEL="1",
+              POLL="1", OUT=str(tmp_path / "out"))
+
+
 def _alive(name):
   try:
     pid = int(pathlib.Path(f"/tmp/learn_runner_{name}.pid").read_text())
@@ -43,12 +53,7 @@ def _alive(name):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="setsid and process groups")
 def test_stop_ends_one_runner_and_leaves_the_other(tmp_path):
-  bindir = tmp_path / "bin"
-  bindir.mkdir()
-  (bindir / "python3").write_text(STUB.replace("PYTHON", sys.executable))
-  (bindir / "python3").chmod(0o755)
-  env = dict(os.environ, PATH=f"{bindir}:{os.environ['PATH']}", NO_PRELUDE="1", PARALLEL="1",
-             POLL="1", OUT=str(tmp_path / "out"))
+  env = _stub_env(tmp_path, STUB.replace("PYTHON", sys.executable))
   try:
     out = _call(tmp_path, env, 2, *RUNS)
     assert "started runner stubtask-a-none" in out and "started runner stubtask-b-none" in out, out
@@ -73,12 +78,7 @@ def test_stop_ends_one_runner_and_leaves_the_other(tmp_path):
 def test_no_runner_starts_where_python_cannot_import_mujoco(tmp_path):
   """A call without the prelude's PYTHONPATH on the GPU machine (NO_PRELUDE=1 in a fresh shell):
   the runner would die at `import mujoco`; the script says so and starts none."""
-  bindir = tmp_path / "bin"
-  bindir.mkdir()
-  (bindir / "python3").write_text("#!/usr/bin/env bash\necho 'ModuleNotFoundError: mujoco' >&2; exit 1\n")
-  (bindir / "python3").chmod(0o755)
-  env = dict(os.environ, PATH=f"{bindir}:{os.environ['PATH']}", NO_PRELUDE="1", PARALLEL="1",
-             POLL="1", OUT=str(tmp_path / "out"))
+  env = _stub_env(tmp_path, "#!/usr/bin/env bash\necho 'ModuleNotFoundError: mujoco' >&2; exit 1\n")
   out = _call(tmp_path, env, 5, RUNS[0])
   assert "not starting runner stubtask-a-none: python3 cannot import mujoco" in out, out
   assert "runners finished" in out and not _alive("stubtask-a-none"), out
