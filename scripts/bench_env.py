@@ -23,6 +23,7 @@ import os
 import platform
 import shutil
 import subprocess
+import sys
 import time
 import traceback
 
@@ -81,7 +82,10 @@ def render_options(impl: str) -> dict:
   return {"render_impl": impl}
 
 
-def bench_ours(task: str, batch: int, mode: str, args) -> dict:
+def bench_ours(task: str, batch: int, mode: str, args, resets: dict | None = None) -> dict:
+  """One row. `resets` (optional) keeps the reset states by (task, batch, composited?) across
+  rows: the physics and render rows of a batch size share one, so its program (which renders the
+  first frame: on a GPU the fused kernel's compile, 20-40 s) is compiled once, not per row."""
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
@@ -92,6 +96,7 @@ def bench_ours(task: str, batch: int, mode: str, args) -> dict:
   # the distractor videos are an argument of the program, as in the training program (a constant
   # compiled into it costs seconds of compile: docs/PERF_NOTES.md, sixteenth session)
   consts = env.constants()
+  t_setup = time.perf_counter()
 
   def run(consts, state, rng):
     e = env.with_constants(consts)
@@ -108,12 +113,23 @@ def bench_ours(task: str, batch: int, mode: str, args) -> dict:
     state, _ = jax.lax.scan(lambda s, a: (jax.vmap(one)(s, a), None), state, actions)
     return state, state.obs
 
-  reset = jax.jit(jax.vmap(lambda c, k: env.with_constants(c).reset(k), in_axes=(None, 0)))
-  state = jax.block_until_ready(reset(consts, jax.random.split(jax.random.PRNGKey(0), batch)))
+  key = (task, batch, mode == "composite")
+  if resets is None or key not in resets:
+    reset = jax.jit(jax.vmap(lambda c, k: env.with_constants(c).reset(k), in_axes=(None, 0)))
+    state = jax.block_until_ready(reset(consts, jax.random.split(jax.random.PRNGKey(0), batch)))
+    if resets is not None:
+      resets[key] = state
+  # a copy: the timed program donates its state
+  state = jax.block_until_ready(jax.tree.map(jnp.copy, resets[key])) if resets is not None else state
+  reset_s = time.perf_counter() - t_setup
+  # each phase as it ends (stderr): a row cut by a time limit still says where its time went
+  phase = lambda what, sec: print(f"    {task} {mode} B={batch}: {what} {sec:.1f}s", file=sys.stderr, flush=True)
+  phase("reset", reset_s)
   t0 = time.perf_counter()
   run_c = jax.jit(run, donate_argnums=1).lower(consts, state, jax.random.PRNGKey(1)).compile()
   compiled = lambda state, rng: run_c(consts, state, rng)
   compile_s = time.perf_counter() - t0
+  phase("compile", compile_s)
   state, _ = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))  # warm-up
   best = float("inf")
   for r in range(args.repeats):
@@ -123,7 +139,7 @@ def bench_ours(task: str, batch: int, mode: str, args) -> dict:
   del last
   return {"pipeline": "mjx_infopower", "task": task, "mode": mode, "batch": batch,
           "frames_per_s": batch * args.steps / best, "seconds_per_call": best,
-          "compile_s": compile_s, "device": str(jax.devices()[0].platform)}
+          "compile_s": compile_s, "reset_s": reset_s, "device": str(jax.devices()[0].platform)}
 
 
 # ---- dm_control + OpenGL + NumPy (CPU, one env) ------------------------------------------------
@@ -209,7 +225,7 @@ def main(argv=None) -> int:
   tasks = [t for t in args.tasks.split(",") if t]
   batches = [int(b) for b in args.batch_sizes.split(",") if b]
   modes = [m for m in args.modes.split(",") if m]
-  rows, failures = [], []
+  rows, failures, resets = [], [], {}
   mach = machine()
 
   def save():  # after every row, so an interrupted run keeps what it measured
@@ -219,12 +235,12 @@ def main(argv=None) -> int:
   for task in tasks:
     for mode in modes:
       for batch in batches:
-        r = _guard(bench_ours, task, batch, mode, args, label=f"ours {task} {mode} B={batch}")
+        r = _guard(bench_ours, task, batch, mode, args, resets, label=f"ours {task} {mode} B={batch}")
         (failures if "error" in r else rows).append(r)
         save()
         if "error" not in r:
           print(f"  ours {task:24s} {mode:9s} B={batch:5d} {r['frames_per_s']:12.0f} frames/s  "
-                f"(compile {r['compile_s']:.1f}s)", flush=True)
+                f"(compile {r['compile_s']:.1f}s, reset {r['reset_s']:.1f}s)", flush=True)
       if args.dm_control_steps:
         r = _guard(bench_dm_control, task, mode, args, label=f"dm_control {task} {mode}")
         (failures if "error" in r else rows).append(r)

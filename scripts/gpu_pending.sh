@@ -8,7 +8,7 @@
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
 # one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
-# 8-seed update) with
+# 8-seed update; 17 = issue 2's cheetah and walker rows after 7) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -118,17 +118,32 @@ case "${1:-1}" in
     --conv-impl seedloop --out "$OUT/prof_s1_bf16_nocmdbuf.json"
   ;;
 7)
-  # the rest of issue 2's GPU table after part 1 (cheetah and quadruped at 1, 64, 1024; quadruped at
-  # 8192, whose GPU compile was never timed, first with the longest limit)
-  # Measured (H100, forty-second session): quadruped at 8192, physics 77,580 frames/s, + render with
-  # the rolled kernel 72,081 (compile 26.8 s), the inlined kernel not compiled ~180 s into its
-  # step; since then the fused kernel rolls scenes of more than 16 primitives by default
-  # (render_fused.UNROLL_MAX_PRIMITIVES), so the step below is quadruped's rolled render and
-  # composite. Prediction: compile < 60 s a row, render + composite within 15% of physics.
-  timeout 200 $B --tasks quadruped-walk --batch-sizes 8192 --modes render,composite \
-    --out "$OUT/env_quadruped.json"
-  timeout 140 $B --tasks cheetah-run --batch-sizes 1,64,1024 --out "$OUT/env_cheetah_small.json"
-  timeout 170 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --out "$OUT/env_quadruped_small.json"
+  # the rest of issue 2's GPU table, quadruped-walk's rows (part 17: cheetah's and walker's)
+  # Measured (H100): forty-second session, quadruped at 8192, physics 77,580 frames/s, + render
+  # with the rolled kernel 72,081 (compile 26.8 s); forty-eighth session, + render 71,717 (compile
+  # 43.4 s), physics 84 at B=1 and 3,997 at B=64 (compiles 32-35 s), but its composite row at 8192
+  # did not finish in 170 s, nor the later rows of each step in their limits: every row also paid
+  # its reset program's compile (which renders the first frame), 20-40 s outside `compile_s`.
+  # bench_env now compiles one reset per task, batch and composited-or-not (the physics and
+  # render rows share it) and prints its time (`reset_s`). Prediction: the 8192 composite row in
+  # < 200 s (reset ~45 s + compile ~45 s + 4 calls of ~6 s), render + composite within 15% of
+  # physics; B=1 and 64 latency-bound (~12 ms and ~16 ms per agent step, as physics); B=1024
+  # physics 12-20k frames/s.
+  timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --modes composite --out "$OUT/env_quadruped_8192.json"
+  timeout 330 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --modes render,composite \
+    --out "$OUT/env_quadruped_small.json"
+  ;;
+17)
+  # issue 2's GPU table, cheetah-run's and walker-walk's owed rows (fused kernel, shadows,
+  # natural). Measured (H100): physics 694 (B=1, forty-eighth session), 713 and 27,208 (B=1, 64,
+  # forty-second), 391,487 (B=1024) and + render 316,599 (B=1024, forty-eighth session). Prediction:
+  # cheetah render and composite at B=1 and 64 within 10% of physics (latency-bound, ~1.4 and
+  # ~2.4 ms per agent step), composite at 1024 within 3% of render (it cost cheetah 0.6% at
+  # 8192); walker render and composite at 1024 ~60-70k (its physics 70,621 at 1024, latency
+  # still a share there).
+  timeout 200 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --out "$OUT/env_cheetah_small.json"
+  timeout 120 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
+  timeout 200 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --out "$OUT/env_walker_1024.json"
   ;;
 8)
   # 4 with K = 16 walker episodes collected in parallel per iteration and 16x the updates, so the
