@@ -8,7 +8,8 @@
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
 # one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
-# 8-seed update; 17 = issue 2's cheetah and walker rows after 7) with
+# 8-seed update; 17 = issue 2's cheetah and walker rows after 7; 18 = 13 and 14 with 62 envs x 8
+# ticks per seed) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -274,6 +275,23 @@ case "${1:-1}" in
     echo "== XLA_FLAGS='$f'"
     env XLA_FLAGS="$f" timeout 140 $A8 --out "$OUT/agent_s8_flags_$n.json"
   done
+  ;;
+18)
+  # 14 with more envs per seed and fewer ticks, the same 496 agent steps (992 env steps) and 100
+  # updates per iteration: 62 envs x 8 ticks (part 11's 16 x 31: 8 seeds 5.273 s of updates +
+  # 0.526 s of collection per iteration on an H100, 97.0 min per 1M; one seed 1.029 + 0.490 s).
+  # A walker tick is latency-bound (~12 ms at B=1, 14.5 ms of physics at B=1024), so collection
+  # should shrink with the ticks. The paper's ratio and policy refresh hold; what changes is that
+  # each env's episodes span 63 iterations instead of 16, and 7 in-stream evaluation groups
+  # overlap instead of 2. 62 is about the most envs the prefill allows: its 7 episodes leave
+  # 7 x 501 / K frames per env, >= seq_len 50 needs K <= 70 (124 x 4 would leave 29).
+  # Prediction (H100): collection 0.15-0.2 s at 8 seeds and ~0.12 s at one seed; with the
+  # updates unchanged, 8 seeds 91-92 min per 1M (alone not enough for 90: the update needs to be
+  # under ~50 ms too, part 16) and one seed ~19 min.
+  walker_train 300 8 2 train_stream62x8_s8_evalin.json --set envs_per_seed=62 --set collect_steps=8 \
+    --set eval_in_stream=true
+  walker_train 250 1 2 train_stream62x8_s1_evalin.json --set envs_per_seed=62 --set collect_steps=8 \
+    --set eval_in_stream=true
   ;;
 12)
   # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of
