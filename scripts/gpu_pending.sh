@@ -284,7 +284,7 @@ case "${1:-1}" in
   # should shrink with the ticks. The paper's ratio and policy refresh hold; what changes is that
   # each env's episodes span 63 iterations instead of 16, and 7 in-stream evaluation groups
   # overlap instead of 2. 62 is about the most envs the prefill allows: its 7 episodes leave
-  # 7 x 501 / K frames per env, >= seq_len 50 needs K <= 70 (124 x 4 would leave 29).
+  # ceil(7 x 501 / K) frames per env, >= seq_len 50 needs K <= 71 (124 x 4 would leave 29).
   # Prediction (H100): collection 0.15-0.2 s at 8 seeds and ~0.12 s at one seed; with the
   # updates unchanged, 8 seeds 91-92 min per 1M (alone not enough for 90: the update needs to be
   # under ~50 ms too, part 16) and one seed ~19 min.

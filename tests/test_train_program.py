@@ -202,6 +202,13 @@ def test_streaming_envs_run_on_across_iterations():
                state, jax.tree.map(np.asarray, one))
   with pytest.raises(ValueError, match="multiple of envs_per_seed 2"):
     _cfg(envs_per_seed=2, collect_steps=4, replay_capacity=33)
+  # 2 prefill episodes of 7 frames over 5 envs: 3 ticks each < seq_len 4; 3 episodes give 5 ticks,
+  # 4 envs 4 (and the program builds)
+  with pytest.raises(ValueError, match=r"seq_len 4 is longer than the 3 frames .*2 prefill episodes of 7 "
+                                       r"frames over 5 envs\): use prefill_episodes >= 3 or envs_per_seed <= 4"):
+    _program(_cfg(seeds=1, envs_per_seed=5, collect_steps=4))
+  _program(_cfg(seeds=1, envs_per_seed=5, collect_steps=4, prefill_episodes=3))
+  _program(_cfg(seeds=1, envs_per_seed=4, collect_steps=4))
   # one env streaming: the replay's single ring, 7 prefill ticks then 4 a time
   cfg1 = _cfg(seeds=1, collect_steps=4)
   init1, iter1, _ = _program(cfg1)

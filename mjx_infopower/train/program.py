@@ -174,8 +174,13 @@ def make_phases(cfg: config_lib.TrainConfig, env, eval_env, agent) -> dict:
       raise ValueError(f"replay capacity {capacity} frames holds {capacity // K} per env, fewer than "
                        f"one iteration's collect_steps {cfg.collect_steps} or the prefill's {P}")
     if min(P, capacity // K) < cfg.seq_len:
-      raise ValueError(f"seq_len {cfg.seq_len} is longer than the {min(P, capacity // K)} frames per "
-                       "env the prefill leaves in the replay")
+      msg = (f"seq_len {cfg.seq_len} is longer than the {min(P, capacity // K)} frames per env the "
+             "prefill leaves in the replay")
+      if P < cfg.seq_len:   # each env's share of the prefill: ceil(prefill_episodes (L+1) / K) ticks
+        frames, s1 = cfg.prefill_episodes * (L + 1), cfg.seq_len - 1
+        msg += (f" ({cfg.prefill_episodes} prefill episodes of {L + 1} frames over {K} envs): use "
+                f"prefill_episodes >= {s1 * K // (L + 1) + 1} or envs_per_seed <= {-(-frames // s1) - 1}")
+      raise ValueError(msg)
   else:
     if K * (L + 1) > capacity:
       raise ValueError(f"replay capacity {capacity} frames is smaller than one iteration's "
