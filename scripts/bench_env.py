@@ -13,11 +13,14 @@ and Playground's vision cartpole with MJX's Warp renderer where it works (report
 
     python scripts/bench_env.py --batch-sizes 1,64,256 --out results.json           # CPU
     python scripts/bench_env.py --batch-sizes 1,64,1024,8192 --out results.json     # GPU
+    ... --compile-workers 4    # 4 rows' programs compile at once (threads), then are timed in turn
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import concurrent.futures
 import json
 import os
 import platform
@@ -50,9 +53,15 @@ def parse_args(argv=None):
                  help="envs.make(render_impl=...): pallas = ray kernels, fused = whole-frame "
                       "kernel (GPU), fused-rolled = that kernel with rolled loops over primitives "
                       "(render_kernel_unroll=False)")
+  p.add_argument("--compile-workers", type=int, default=1,
+                 help="rows whose programs compile at once (threads), then are timed one by one "
+                      "with no compile running; 1 (default): each row compiles just before it is "
+                      "timed. With N > 1 each row's compile_s shares the host's cores with N - 1 others")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  if args.compile_workers < 1:
+    p.error(f"--compile-workers must be >= 1, got {args.compile_workers}")
   outputs.check_new(p, args, args.out)
   return args
 
@@ -82,12 +91,37 @@ def render_options(impl: str) -> dict:
   return {"render_impl": impl}
 
 
-def bench_ours(task: str, batch: int, mode: str, args, resets: dict | None = None) -> dict:
-  """One row. `resets` (optional) keeps the reset states by (task, batch, composited?) across
-  rows: the physics and render rows of a batch size share one, so its program (which renders the
-  first frame: on a GPU the fused kernel's compile, 20-40 s) is compiled once, not per row."""
+class Inline:
+  """`concurrent.futures`-like executor that runs each call at once (`--compile-workers 1`)."""
+
+  def submit(self, fn, *a):
+    f = concurrent.futures.Future()
+    try:
+      f.set_result(fn(*a))
+    except Exception as e:  # pylint: disable=broad-except  (raised again by .result(), in the row)
+      f.set_exception(e)
+    return f
+
+  def shutdown(self, wait=True, cancel_futures=False):
+    del wait, cancel_futures
+
+
+def _timed_compile(lowered, what: str):
+  """(compiled, seconds); says so on stderr as it ends (a row cut by a time limit then still
+  says where its time went)."""
+  t0 = time.perf_counter()
+  compiled = lowered.compile()
+  dt = time.perf_counter() - t0
+  print(f"    {what}: compiled in {dt:.1f}s", file=sys.stderr, flush=True)
+  return compiled, dt
+
+
+def prepare_ours(task: str, batch: int, mode: str, args, pool, resets: dict) -> dict:
+  """One row's programs, traced and lowered here and handed to `pool` to compile: the env step
+  scan and, unless `resets` has it, the reset program. `resets` keeps one reset per (task, batch,
+  composited?), so the physics and render rows of a batch size share it: it renders the first
+  frame, which on a GPU is the fused kernel's compile, 20-40 s. Returns what `measure_ours` needs."""
   import jax  # pylint: disable=g-import-not-at-top
-  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
   env = envs.make(task, image_size=args.image_size, action_repeat=args.action_repeat,
                   distractor=args.distractor if mode == "composite" else None,
@@ -96,7 +130,6 @@ def bench_ours(task: str, batch: int, mode: str, args, resets: dict | None = Non
   # the distractor videos are an argument of the program, as in the training program (a constant
   # compiled into it costs seconds of compile: docs/PERF_NOTES.md, sixteenth session)
   consts = env.constants()
-  t_setup = time.perf_counter()
 
   def run(consts, state, rng):
     e = env.with_constants(consts)
@@ -114,22 +147,31 @@ def bench_ours(task: str, batch: int, mode: str, args, resets: dict | None = Non
     return state, state.obs
 
   key = (task, batch, mode == "composite")
-  if resets is None or key not in resets:
+  if key not in resets:
     reset = jax.jit(jax.vmap(lambda c, k: env.with_constants(c).reset(k), in_axes=(None, 0)))
-    state = jax.block_until_ready(reset(consts, jax.random.split(jax.random.PRNGKey(0), batch)))
-    if resets is not None:
-      resets[key] = state
-  # a copy: the timed program donates its state
-  state = jax.block_until_ready(jax.tree.map(jnp.copy, resets[key])) if resets is not None else state
-  reset_s = time.perf_counter() - t_setup
-  # each phase as it ends (stderr): a row cut by a time limit still says where its time went
-  phase = lambda what, sec: print(f"    {task} {mode} B={batch}: {what} {sec:.1f}s", file=sys.stderr, flush=True)
-  phase("reset", reset_s)
+    lowered = reset.lower(consts, jax.random.split(jax.random.PRNGKey(0), batch))
+    resets[key] = {"compiled": pool.submit(_timed_compile, lowered, f"{task} {mode} B={batch} reset"),
+                   "shape": lowered.out_info,
+                   "consts": consts, "state": None}
+  run_lowered = jax.jit(run, donate_argnums=1).lower(consts, resets[key]["shape"], jax.random.PRNGKey(1))
+  return {"task": task, "batch": batch, "mode": mode, "consts": consts, "reset": resets[key],
+          "compiled": pool.submit(_timed_compile, run_lowered, f"{task} {mode} B={batch} step")}
+
+
+def measure_ours(p: dict, args) -> dict:
+  """Times one prepared row (waiting for its compiles): `--repeats` calls after a warm-up."""
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  task, batch, mode, consts, reset = p["task"], p["batch"], p["mode"], p["consts"], p["reset"]
   t0 = time.perf_counter()
-  run_c = jax.jit(run, donate_argnums=1).lower(consts, state, jax.random.PRNGKey(1)).compile()
+  if reset["state"] is None:
+    reset_c, _ = reset["compiled"].result()
+    reset["state"] = jax.block_until_ready(reset_c(reset["consts"], jax.random.split(jax.random.PRNGKey(0), batch)))
+  # a copy: the timed program donates its state
+  state = jax.block_until_ready(jax.tree.map(jnp.copy, reset["state"]))
+  reset_s = time.perf_counter() - t0   # waiting for (with one worker: nothing) and running it
+  run_c, compile_s = p["compiled"].result()
   compiled = lambda state, rng: run_c(consts, state, rng)
-  compile_s = time.perf_counter() - t0
-  phase("compile", compile_s)
   state, _ = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))  # warm-up
   best = float("inf")
   for r in range(args.repeats):
@@ -139,7 +181,8 @@ def bench_ours(task: str, batch: int, mode: str, args, resets: dict | None = Non
   del last
   return {"pipeline": "mjx_infopower", "task": task, "mode": mode, "batch": batch,
           "frames_per_s": batch * args.steps / best, "seconds_per_call": best,
-          "compile_s": compile_s, "reset_s": reset_s, "device": str(jax.devices()[0].platform)}
+          "compile_s": compile_s, "reset_compile_s": reset["compiled"].result()[1], "reset_s": reset_s,
+          "compile_workers": args.compile_workers, "device": str(jax.devices()[0].platform)}
 
 
 # ---- dm_control + OpenGL + NumPy (CPU, one env) ------------------------------------------------
@@ -232,20 +275,51 @@ def main(argv=None) -> int:
     with open(args.out, "w") as fh:
       json.dump({"machine": mach, "args": vars(args), "rows": rows, "unavailable": failures}, fh, indent=1)
 
+  # the rows in order; with --compile-workers N, N rows' programs are traced one after another,
+  # then compiled together (threads: a gain where XLA compiles outside the GIL with cores to
+  # spare), then the N rows are timed with no compile running; a dm_control row (a CPU
+  # measurement) goes alone
+  plan = []
   for task in tasks:
     for mode in modes:
-      for batch in batches:
-        r = _guard(bench_ours, task, batch, mode, args, resets, label=f"ours {task} {mode} B={batch}")
-        (failures if "error" in r else rows).append(r)
-        save()
-        if "error" not in r:
-          print(f"  ours {task:24s} {mode:9s} B={batch:5d} {r['frames_per_s']:12.0f} frames/s  "
-                f"(compile {r['compile_s']:.1f}s, reset {r['reset_s']:.1f}s)", flush=True)
+      plan += [("ours", task, mode, batch) for batch in batches]
       if args.dm_control_steps:
-        r = _guard(bench_dm_control, task, mode, args, label=f"dm_control {task} {mode}")
-        (failures if "error" in r else rows).append(r)
-        if "error" not in r:
-          print(f"  dm_control {task:18s} {mode:9s} B=    1 {r['frames_per_s']:12.0f} frames/s", flush=True)
+        plan.append(("dm_control", task, mode, 1))
+  pool = (concurrent.futures.ThreadPoolExecutor(args.compile_workers) if args.compile_workers > 1
+          else Inline())
+  ahead = collections.deque()   # (kind, label, prepared row or its error), in plan order
+  todo = collections.deque(plan)
+
+  def prepare_next():
+    kind, task, mode, batch = todo.popleft()
+    label = f"{kind} {task} {mode}" + (f" B={batch}" if kind == "ours" else "")
+    ahead.append((kind, label, _guard(prepare_ours, task, batch, mode, args, pool, resets, label=label)
+                  if kind == "ours" else (task, mode)))
+
+  while todo or ahead:
+    if not ahead:
+      prepare_next()
+      while todo and len(ahead) < args.compile_workers and todo[0][0] == "ours" and ahead[-1][0] == "ours":
+        prepare_next()
+      concurrent.futures.wait([f for _, _, q in ahead if isinstance(q, dict) and "compiled" in q
+                               for f in (q["compiled"], q["reset"]["compiled"])])
+    kind, label, prep = ahead.popleft()
+    if kind == "dm_control":
+      r = _guard(bench_dm_control, *prep, args, label=label)
+    elif "error" in prep:
+      r = prep
+    else:
+      r = _guard(measure_ours, prep, args, label=label)
+    (failures if "error" in r else rows).append(r)
+    save()
+    if "error" in r:
+      continue
+    if kind == "ours":
+      print(f"  ours {r['task']:24s} {r['mode']:9s} B={r['batch']:5d} {r['frames_per_s']:12.0f} frames/s  "
+            f"(compile {r['compile_s']:.1f}s, reset {r['reset_compile_s']:.1f}s)", flush=True)
+    else:
+      print(f"  dm_control {r['task']:18s} {r['mode']:9s} B=    1 {r['frames_per_s']:12.0f} frames/s", flush=True)
+  pool.shutdown(wait=False, cancel_futures=True)
   if args.warp_steps:
     for batch in batches:
       r = _guard(bench_warp, batch, args, label=f"playground+warp B={batch}")

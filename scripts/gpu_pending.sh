@@ -141,8 +141,12 @@ case "${1:-1}" in
   # cheetah render and composite at B=1 and 64 within 10% of physics (latency-bound, ~1.4 and
   # ~2.4 ms per agent step), composite at 1024 within 3% of render (it cost cheetah 0.6% at
   # 8192); walker render and composite at 1024 ~60-70k (its physics 70,621 at 1024, latency
-  # still a share there).
-  timeout 200 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --out "$OUT/env_cheetah_small.json"
+  # still a share there). The first step compiles its 4 rows' programs at once in threads
+  # (bench_env --compile-workers, forty-eighth session; timed after, with no compile running):
+  # if XLA:GPU compiles outside the GIL on the 16-core host, the step takes ~max instead of the
+  # sum of its compiles (~90 s instead of ~200); on the 2-core CPU it gained nothing.
+  timeout 200 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --compile-workers 4 \
+    --out "$OUT/env_cheetah_small.json"
   timeout 120 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
   timeout 200 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --out "$OUT/env_walker_1024.json"
   ;;

@@ -1,0 +1,29 @@
+"""scripts/bench_env.py's row plan: rows in order, one reset program per (task, batch,
+composited?), and the same rows with its programs compiled in a thread pool (--compile-workers)."""
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_rows_share_one_reset_per_batch_and_compile_in_a_pool(tmp_path):
+  out = tmp_path / "env.json"
+  r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bench_env.py"),
+                      "--tasks", "cartpole-balance_sparse", "--batch-sizes", "1,2", "--modes", "physics,render",
+                      "--image-size", "16", "--steps", "2", "--repeats", "1", "--dm-control-steps", "0",
+                      "--warp-steps", "0", "--compile-workers", "2", "--out", str(out)],
+                     cwd=ROOT, capture_output=True, text=True, timeout=600)
+  assert r.returncode == 0, r.stderr[-3000:]
+  d = json.loads(out.read_text())
+  assert d["unavailable"] == []
+  rows = d["rows"]
+  assert [(x["mode"], x["batch"]) for x in rows] == [("physics", 1), ("physics", 2), ("render", 1), ("render", 2)]
+  assert all(x["frames_per_s"] > 0 and x["compile_s"] > 0 and x["compile_workers"] == 2 for x in rows)
+  # the render rows reuse the physics rows' reset (the same compiled program, so the same time);
+  # the two batch sizes have their own
+  assert [x["reset_compile_s"] for x in rows[2:]] == [x["reset_compile_s"] for x in rows[:2]]
+  assert rows[0]["reset_compile_s"] != rows[1]["reset_compile_s"]
+  # each phase is printed as it ends (a row cut by a time limit still says where its time went)
+  assert "cartpole-balance_sparse render B=2 step: compiled in" in r.stderr, r.stderr[-2000:]
