@@ -123,9 +123,15 @@ def prepare_ours(task: str, batch: int, mode: str, args, pool, resets: dict) -> 
   frame, which on a GPU is the fused kernel's compile, 20-40 s. Returns what `measure_ours` needs."""
   import jax  # pylint: disable=g-import-not-at-top
   from mjx_infopower import envs  # pylint: disable=g-import-not-at-top
+  t0 = time.perf_counter()
   env = envs.make(task, image_size=args.image_size, action_repeat=args.action_repeat,
                   distractor=args.distractor if mode == "composite" else None,
                   shadows=bool(args.shadows), **render_options(args.render_impl))
+  # natural distractors: the first make of a task on a machine records its agent-behind-agent
+  # videos (compiles the task's step and renderer; quadruped 72 s on a 2-core CPU), then reads
+  # them from the disk cache (0.2 s)
+  make_s = time.perf_counter() - t0
+  print(f"    {task} {mode} B={batch}: env made in {make_s:.1f}s", file=sys.stderr, flush=True)
 
   # the distractor videos are an argument of the program, as in the training program (a constant
   # compiled into it costs seconds of compile: docs/PERF_NOTES.md, sixteenth session)
@@ -154,7 +160,7 @@ def prepare_ours(task: str, batch: int, mode: str, args, pool, resets: dict) -> 
                    "shape": lowered.out_info,
                    "consts": consts, "state": None}
   run_lowered = jax.jit(run, donate_argnums=1).lower(consts, resets[key]["shape"], jax.random.PRNGKey(1))
-  return {"task": task, "batch": batch, "mode": mode, "consts": consts, "reset": resets[key],
+  return {"task": task, "batch": batch, "mode": mode, "consts": consts, "reset": resets[key], "make_s": make_s,
           "compiled": pool.submit(_timed_compile, run_lowered, f"{task} {mode} B={batch} step")}
 
 
@@ -182,6 +188,7 @@ def measure_ours(p: dict, args) -> dict:
   return {"pipeline": "mjx_infopower", "task": task, "mode": mode, "batch": batch,
           "frames_per_s": batch * args.steps / best, "seconds_per_call": best,
           "compile_s": compile_s, "reset_compile_s": reset["compiled"].result()[1], "reset_s": reset_s,
+          "make_s": p["make_s"],
           "compile_workers": args.compile_workers, "device": str(jax.devices()[0].platform)}
 
 

@@ -130,8 +130,13 @@ case "${1:-1}" in
   # < 200 s (reset ~45 s + compile ~45 s + 4 calls of ~6 s), render + composite within 15% of
   # physics; B=1 and 64 latency-bound (~12 ms and ~16 ms per agent step, as physics); B=1024
   # physics 12-20k frames/s.
-  timeout 240 $B --tasks quadruped-walk --batch-sizes 8192 --modes composite --out "$OUT/env_quadruped_8192.json"
-  timeout 330 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --modes render,composite \
+  # Found after (CPU): a fresh machine's first natural-distractor env of a task records its
+  # agent-behind-agent videos, compiling the task's step and renderer (quadruped: 72 s on the
+  # 2-core CPU, then 0.2 s from the disk cache), so the 8192 composite step's 170 s held ~70 s of
+  # recording + ~21 s reset + ~35 s step compile (compiled for an H100 offline on the CPU host:
+  # scripts/hlo_offline_env.py) + ~25 s of timing. bench_env prints `make_s` now.
+  timeout 270 $B --tasks quadruped-walk --batch-sizes 8192 --modes composite --out "$OUT/env_quadruped_8192.json"
+  timeout 300 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --modes render,composite \
     --out "$OUT/env_quadruped_small.json"
   ;;
 17)

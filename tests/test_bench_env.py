@@ -21,7 +21,8 @@ def test_rows_share_one_reset_per_batch_and_compile_in_a_pool(tmp_path):
   assert d["unavailable"] == []
   rows = d["rows"]
   assert [(x["mode"], x["batch"]) for x in rows] == [("physics", 1), ("render", 1)]
-  assert all(x["frames_per_s"] > 0 and x["compile_s"] > 0 and x["compile_workers"] == 2 for x in rows)
+  assert all(x["frames_per_s"] > 0 and x["compile_s"] > 0 and x["make_s"] > 0 and x["compile_workers"] == 2
+             for x in rows)
   # the render row reuses the physics row's reset (the same compiled program, so the same time)
   assert rows[1]["reset_compile_s"] == rows[0]["reset_compile_s"]
   # each phase is printed as it ends (a row cut by a time limit still says where its time went)
