@@ -127,7 +127,7 @@ case "${1:-1}" in
   # its reset program's compile (which renders the first frame), 20-40 s outside `compile_s`.
   # bench_env now compiles one reset per task, batch and composited-or-not (the physics and
   # render rows share it) and prints its time (`reset_s`). Prediction: the 8192 composite row in
-  # < 200 s (reset ~45 s + compile ~45 s + 4 calls of ~6 s), render + composite within 15% of
+  # 170-230 s (the recording below, reset ~21 s + compile ~35-45 s + 4 calls of ~6 s), within 15% of
   # physics; B=1 and 64 latency-bound (~12 ms and ~16 ms per agent step, as physics); B=1024
   # physics 12-20k frames/s.
   # Found after (CPU): a fresh machine's first natural-distractor env of a task records its
@@ -150,10 +150,12 @@ case "${1:-1}" in
   # (bench_env --compile-workers, forty-eighth session; timed after, with no compile running):
   # if XLA:GPU compiles outside the GIL on the 16-core host, the step takes ~max instead of the
   # sum of its compiles (~90 s instead of ~200); on the 2-core CPU it gained nothing.
-  timeout 200 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --compile-workers 4 \
+  # (composite rows on a fresh machine also record the task's agent-behind-agent videos first:
+  # ~45-70 s, see part 7)
+  timeout 230 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --compile-workers 4 \
     --out "$OUT/env_cheetah_small.json"
   timeout 120 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
-  timeout 200 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --out "$OUT/env_walker_1024.json"
+  timeout 220 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --out "$OUT/env_walker_1024.json"
   ;;
 8)
   # 4 with K = 16 walker episodes collected in parallel per iteration and 16x the updates, so the
