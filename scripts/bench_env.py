@@ -91,21 +91,6 @@ def render_options(impl: str) -> dict:
   return {"render_impl": impl}
 
 
-class Inline:
-  """`concurrent.futures`-like executor that runs each call at once (`--compile-workers 1`)."""
-
-  def submit(self, fn, *a):
-    f = concurrent.futures.Future()
-    try:
-      f.set_result(fn(*a))
-    except Exception as e:  # pylint: disable=broad-except  (raised again by .result(), in the row)
-      f.set_exception(e)
-    return f
-
-  def shutdown(self, wait=True, cancel_futures=False):
-    del wait, cancel_futures
-
-
 def _timed_compile(lowered, what: str):
   """(compiled, seconds); says so on stderr as it ends (a row cut by a time limit then still
   says where its time went)."""
@@ -114,6 +99,31 @@ def _timed_compile(lowered, what: str):
   dt = time.perf_counter() - t0
   print(f"    {what}: compiled in {dt:.1f}s", file=sys.stderr, flush=True)
   return compiled, dt
+
+
+def programs(env, mode: str, batch: int, steps: int):
+  """(reset, run), jitted: the vmapped reset `(consts, keys[batch]) -> state` and the timed
+  program `(consts, state, rng) -> (state, obs)`, `steps` agent steps of `mode` in one `lax.scan`
+  (the state donated). Also compiled offline by scripts/hlo_offline_env.py."""
+  import jax  # pylint: disable=g-import-not-at-top
+
+  def run(consts, state, rng):
+    e = env.with_constants(consts)
+
+    def one(s, a):
+      if mode == "physics":
+        return e.physics_step(s, a)
+      if mode == "render":
+        s = e.physics_step(s, a)
+        return s.replace(obs=e.renderer.render(s.data)["rgb"])
+      return e.step(s, a)
+
+    actions = jax.random.uniform(rng, (steps, batch, e.action_size), minval=-1, maxval=1)
+    state, _ = jax.lax.scan(lambda s, a: (jax.vmap(one)(s, a), None), state, actions)
+    return state, state.obs
+
+  reset = jax.jit(jax.vmap(lambda c, k: env.with_constants(c).reset(k), in_axes=(None, 0)))
+  return reset, jax.jit(run, donate_argnums=1)
 
 
 def prepare_ours(task: str, batch: int, mode: str, args, pool, resets: dict) -> dict:
@@ -136,30 +146,13 @@ def prepare_ours(task: str, batch: int, mode: str, args, pool, resets: dict) -> 
   # the distractor videos are an argument of the program, as in the training program (a constant
   # compiled into it costs seconds of compile: docs/PERF_NOTES.md, sixteenth session)
   consts = env.constants()
-
-  def run(consts, state, rng):
-    e = env.with_constants(consts)
-
-    def one(s, a):
-      if mode == "physics":
-        return e.physics_step(s, a)
-      if mode == "render":
-        s = e.physics_step(s, a)
-        return s.replace(obs=e.renderer.render(s.data)["rgb"])
-      return e.step(s, a)
-
-    actions = jax.random.uniform(rng, (args.steps, batch, e.action_size), minval=-1, maxval=1)
-    state, _ = jax.lax.scan(lambda s, a: (jax.vmap(one)(s, a), None), state, actions)
-    return state, state.obs
-
+  reset, run = programs(env, mode, batch, args.steps)
   key = (task, batch, mode == "composite")
   if key not in resets:
-    reset = jax.jit(jax.vmap(lambda c, k: env.with_constants(c).reset(k), in_axes=(None, 0)))
     lowered = reset.lower(consts, jax.random.split(jax.random.PRNGKey(0), batch))
     resets[key] = {"compiled": pool.submit(_timed_compile, lowered, f"{task} {mode} B={batch} reset"),
-                   "shape": lowered.out_info,
-                   "consts": consts, "state": None}
-  run_lowered = jax.jit(run, donate_argnums=1).lower(consts, resets[key]["shape"], jax.random.PRNGKey(1))
+                   "shape": lowered.out_info, "state": None}
+  run_lowered = run.lower(consts, resets[key]["shape"], jax.random.PRNGKey(1))
   return {"task": task, "batch": batch, "mode": mode, "consts": consts, "reset": resets[key], "make_s": make_s,
           "compiled": pool.submit(_timed_compile, run_lowered, f"{task} {mode} B={batch} step")}
 
@@ -172,10 +165,10 @@ def measure_ours(p: dict, args) -> dict:
   t0 = time.perf_counter()
   if reset["state"] is None:
     reset_c, _ = reset["compiled"].result()
-    reset["state"] = jax.block_until_ready(reset_c(reset["consts"], jax.random.split(jax.random.PRNGKey(0), batch)))
+    reset["state"] = jax.block_until_ready(reset_c(consts, jax.random.split(jax.random.PRNGKey(0), batch)))
   # a copy: the timed program donates its state
   state = jax.block_until_ready(jax.tree.map(jnp.copy, reset["state"]))
-  reset_s = time.perf_counter() - t0   # waiting for (with one worker: nothing) and running it
+  reset_s = time.perf_counter() - t0   # running it (its compile is done before a row is timed)
   run_c, compile_s = p["compiled"].result()
   compiled = lambda state, rng: run_c(consts, state, rng)
   state, _ = jax.block_until_ready(compiled(state, jax.random.PRNGKey(2)))  # warm-up
@@ -292,8 +285,7 @@ def main(argv=None) -> int:
       plan += [("ours", task, mode, batch) for batch in batches]
       if args.dm_control_steps:
         plan.append(("dm_control", task, mode, 1))
-  pool = (concurrent.futures.ThreadPoolExecutor(args.compile_workers) if args.compile_workers > 1
-          else Inline())
+  pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
   ahead = collections.deque()   # (kind, label, prepared row or its error), in plan order
   todo = collections.deque(plan)
 

@@ -56,18 +56,23 @@ device_description_str: "NVIDIA H100 80GB HBM3"
 """
 
 
+def on_h100():
+  """`tree -> tree` of ShapeDtypeStructs (from arrays or shapes) placed on one deviceless H100:
+  what `jit(...).lower` takes to compile for that card here."""
+  topo = topologies.get_topology_desc(platform="cuda", target_config=H100, topology="1x1x1")
+  rep = jax.sharding.NamedSharding(topologies.make_mesh(topo, (1,), ("x",)), jax.sharding.PartitionSpec())
+  return lambda t: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=rep), t)
+
+
 def compile_update(variant, seeds, dtype, overrides, batch=50, length=50, image=64, action_size=6):
   """Optimised HLO text of one (vmapped when seeds > 0) agent update, compiled for the H100."""
-  topo = topologies.get_topology_desc(platform="cuda", target_config=H100, topology="1x1x1")
-  mesh = topologies.make_mesh(topo, (1,), ("x",))
-  rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+  on_gpu = on_h100()
   agent = agents.make(variant, (image, image, 3), action_size, compute_dtype=dtype, **overrides)
   run, init = make_runner(agent, seeds, 1)
   keys = jax.random.split(jax.random.PRNGKey(0), seeds) if seeds else jax.random.PRNGKey(0)
   ts = jax.eval_shape(init, keys)
   b = jax.eval_shape(lambda k: random_batch(k, seeds, batch, length, image, action_size),
                      jax.random.PRNGKey(1))
-  on_gpu = lambda t: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=rep), t)
   exe = run.lower(on_gpu(ts), on_gpu(b), on_gpu(keys)).compile()
   return exe.as_text(), memory_bytes(exe)
 
