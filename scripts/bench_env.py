@@ -35,11 +35,14 @@ from mjx_infopower import outputs  # light (argparse, os); the envs are imported
 DEFAULT_TASKS = "cartpole-balance_sparse,walker-walk,cheetah-run,quadruped-walk"
 
 
+MODES = ("physics", "render", "composite")
+
+
 def parse_args(argv=None):
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--tasks", default=DEFAULT_TASKS)
   p.add_argument("--batch-sizes", default="1,64,1024,8192", help="comma separated (CPU: up to 256)")
-  p.add_argument("--modes", default="physics,render,composite")
+  p.add_argument("--modes", default=",".join(MODES))
   p.add_argument("--steps", type=int, default=50, help="agent steps per timed call")
   p.add_argument("--repeats", type=int, default=3, help="timed calls; the best is reported")
   p.add_argument("--image-size", type=int, default=64)
@@ -62,6 +65,9 @@ def parse_args(argv=None):
   args = p.parse_args(argv)
   if args.compile_workers < 1:
     p.error(f"--compile-workers must be >= 1, got {args.compile_workers}")
+  bad = [m for m in args.modes.split(",") if m and m not in MODES]
+  if bad:
+    p.error(f"unknown --modes {bad}; choose from {list(MODES)}")
   outputs.check_new(p, args, args.out)
   return args
 

@@ -21,14 +21,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 
 from mjx_infopower import envs  # noqa: E402
-from scripts.bench_env import programs  # noqa: E402
+from scripts.bench_env import MODES, programs  # noqa: E402
 from scripts.hlo_offline import on_h100  # noqa: E402
 
 
 def main(argv=None):
   p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   p.add_argument("--task", default="quadruped-walk")
-  p.add_argument("--mode", default="composite", choices=["physics", "render", "composite"])
+  p.add_argument("--mode", default="composite", choices=MODES)
   p.add_argument("--batch", type=int, default=8192)
   p.add_argument("--steps", type=int, default=50)
   p.add_argument("--distractor", default="natural")

@@ -27,3 +27,11 @@ def test_rows_share_one_reset_per_batch_and_compile_in_a_pool(tmp_path):
   assert rows[1]["reset_compile_s"] == rows[0]["reset_compile_s"]
   # each phase is printed as it ends (a row cut by a time limit still says where its time went)
   assert "cartpole-balance_sparse render B=1 step: compiled in" in r.stderr, r.stderr[-2000:]
+
+
+def test_an_unknown_mode_is_refused_before_anything_runs(tmp_path):
+  out = tmp_path / "env.json"
+  r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "bench_env.py"), "--modes", "physics,composit",
+                      "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+  assert r.returncode == 2 and "unknown --modes ['composit']" in r.stderr, r.stderr[-2000:]
+  assert not out.exists()
