@@ -9,7 +9,7 @@
 # one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
 # 8-seed update; 17 = issue 2's cheetah and walker rows after 7; 18 = 13 and 14 with 62 envs x 8
-# ticks per seed) with
+# ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable) with
 # carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -48,6 +48,19 @@ encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts
 walker_train() { local limit=$1 seeds=$2 repeats=$3 out=$4; shift 4
   timeout "$limit" python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds "$seeds" \
     --distractor natural --repeats "$repeats" "$@" --set "$FAST" --out "$OUT/$out"; }
+# step NAME LIMIT CMD...: CMD under `timeout`, its limit cut to what DEADLINE (epoch seconds, if
+# set) leaves; skipped when under 60 s are left, or when NAME finished (exit 0) in an earlier call
+# on this warm machine ($DONE), so a part cut by one call's limit goes on in the next
+DONE=${DONE:-/tmp/pending_done}; mkdir -p "$DONE"
+step() { local name=$1 limit=$2 left; shift 2
+  if [ -e "$DONE/$name" ]; then echo "== $name: finished in an earlier call"; return 0; fi
+  if [ -n "${DEADLINE:-}" ]; then
+    left=$((DEADLINE - $(date +%s)))
+    if [ "$left" -lt 60 ]; then echo "== $name: skipped, ${left}s left"; return 0; fi
+    [ "$left" -lt "$limit" ] && limit=$left
+  fi
+  echo "== $name (limit ${limit}s) $(date -u +%H:%M:%S)"
+  timeout "$limit" "$@" && touch "$DONE/$name"; }
 case "${1:-1}" in
 1)
   # What the twenty-fifth to twenty-seventh sessions' part 1 left (measured: cartpole at 8192,
@@ -317,5 +330,31 @@ case "${1:-1}" in
     --hoist 1 --iters 30 --no-flops --out "$OUT/agent_variants_bf16_s1.json"
   timeout 290 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 8 --no-single \
     --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_variants_bf16_s8.json"
+  ;;
+19)
+  # Every row issue 2's GPU table still owes, parts 7 and 17 merged and resumable: run it as
+  # `DEADLINE=$(($(date +%s) + 580)) bash scripts/gpu_pending.sh 19` in one call and again in
+  # the next on the same warm machine; finished steps are skipped. Carry .gpu_cache too
+  # (scripts/prerecord_agent_videos.py: the natural setting's agent-behind-agent videos recorded
+  # on the CPU under the GPU's keys, so no step spends device time recording them: quadruped ~70 s).
+  # Owed: quadruped composite 8192, physics 1024, render and composite 1, 64, 1024; cheetah render
+  # and composite 1, 64, composite 1024; walker render and composite 1024 with the fused kernel
+  # (its 1024 rows are the first session's XLA renderer); cartpole composite 1024.
+  # Predictions (H100), besides parts 7 and 17's: make_s < 2 s in every composite row (the videos
+  # from the cache); with --compile-workers N the step's wall ~ the longest of its compiles plus
+  # the timings, if XLA:GPU compiles outside the GIL (16 cores); cartpole composite 1024 within
+  # 10% of its render 1024.
+  step q8192 200 $B --tasks quadruped-walk --batch-sizes 8192 --modes composite --out "$OUT/env_quadruped_8192.json"
+  step q1024 220 $B --tasks quadruped-walk --batch-sizes 1024 --modes physics,render,composite \
+    --compile-workers 3 --out "$OUT/env_quadruped_1024.json"
+  step qsmall 200 $B --tasks quadruped-walk --batch-sizes 1,64 --modes render,composite \
+    --compile-workers 4 --out "$OUT/env_quadruped_small.json"
+  step csmall 200 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --compile-workers 4 \
+    --out "$OUT/env_cheetah_small.json"
+  step c1024 120 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
+  step w1024 180 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --compile-workers 2 \
+    --out "$OUT/env_walker_1024.json"
+  step cp1024 90 $B --tasks cartpole-balance_sparse --batch-sizes 1024 --modes composite \
+    --out "$OUT/env_cartpole_1024.json"
   ;;
 esac

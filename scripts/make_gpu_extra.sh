@@ -13,6 +13,10 @@ for d in __init__.py _render mujoco rl suite utils mjcf autowrap; do
 done
 cp -r "$SITE/dm_env" .gpu_extra/
 rm -rf .gpu_extra/dm_control/suite/dog_assets
+# test data (reference frames, skins, the suite's picture): 5.8 MB nothing on the GPU reads,
+# room for .gpu_cache in the carry
+rm -rf .gpu_extra/dm_control/mujoco/testing/assets .gpu_extra/dm_control/mjcf/test_assets \
+  .gpu_extra/dm_control/suite/all_domains.png
 find .gpu_extra -name __pycache__ -type d -prune -exec rm -rf {} +
 find .gpu_extra -name "*_test.py" -delete
 du -sh .gpu_extra
