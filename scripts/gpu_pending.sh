@@ -332,7 +332,9 @@ case "${1:-1}" in
     --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_variants_bf16_s8.json"
   ;;
 19)
-  # Every row issue 2's GPU table still owes, parts 7 and 17 merged and resumable: run it as
+  # Done (H200, forty-ninth session, three calls of 580 + 420 + 290 s: every step finished, the
+  # table is whole; BENCHMARKS.md). Kept as the pattern for resumable parts.
+  # Every row issue 2's GPU table still owed, parts 7 and 17 merged and resumable: run it as
   # `DEADLINE=$(($(date +%s) + 580)) bash scripts/gpu_pending.sh 19` in one call and again in
   # the next on the same warm machine; finished steps are skipped. Carry .gpu_cache too
   # (scripts/prerecord_agent_videos.py: the natural setting's agent-behind-agent videos recorded
@@ -351,7 +353,7 @@ case "${1:-1}" in
     --compile-workers 4 --out "$OUT/env_quadruped_small.json"
   step csmall 200 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --compile-workers 4 \
     --out "$OUT/env_cheetah_small.json"
-  step c1024 120 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
+  step c1024 170 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
   step w1024 180 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --compile-workers 2 \
     --out "$OUT/env_walker_1024.json"
   step cp1024 90 $B --tasks cartpole-balance_sparse --batch-sizes 1024 --modes composite \
