@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 from mjx_infopower import outputs  # noqa: E402
 from mjx_infopower.train import cli  # noqa: E402
 from mjx_infopower.train import config as config_lib  # noqa: E402
+from mjx_infopower.train import loop  # noqa: E402
 from mjx_infopower.train import program  # noqa: E402
 from mjx_infopower.train import sharding  # noqa: E402
 
@@ -53,12 +54,14 @@ def _time(fn, state, repeats, name, returns_state=True):
   return state, float(np.median(t)), first
 
 
-def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
+def bench(cfg, repeats, with_eval: bool = True, on_partial=None, compile_ahead: bool = False):
   """The row of `cfg`: each phase timed apart, projected to the whole run and to 1M env steps.
   `on_partial(row)`, if given, gets the row without the evaluation once updates and collection
   are timed (`evaluated` False, the projection without evaluations): the eval program compiles
   last, and a call cut by its limit then still keeps the two main phases (the forty-first
-  session's one-seed H200 call ended in that compile with nothing written)."""
+  session's one-seed H200 call ended in that compile with nothing written). `compile_ahead`: every
+  program starts compiling at once, in threads (as `mjx-infopower train` does), and each phase's
+  first call waits for its own; the timings still come from the calls after the first."""
   env, eval_env = program.make_env(cfg, program.collect_split(cfg)), program.make_env(cfg, "test")
   agent = program.make_agent(cfg, env)
   # the programs as `mjx-infopower train` builds them: the distractor videos an input, not a constant
@@ -67,30 +70,42 @@ def bench(cfg, repeats, with_eval: bool = True, on_partial=None):
   sh = sharding.seed_sharding(mesh)
   consts = sharding.replicate(consts, mesh)     # one copy shared by the three programs
   jit = lambda name, donate=False: sharding.jit_seeds_with_constants(ph[name], consts, mesh, donate=donate)
-  state = jit("init")(sharding.put(program.seed_keys(cfg), sh),
-                      sharding.put(program.per_seed_hparams(cfg), sh))
-  print(f"seeds {cfg.seeds}, {cfg.task} {cfg.variant} {cfg.distractor}:", flush=True)
-  state, t_upd, first_upd = _time(jit("updates", donate=True), state, repeats, "updates")
-  state, t_col, first_col = _time(jit("collect", donate=True), state, repeats, "collect")
-  row = lambda t_eval, first_eval, evaluated, t_drain=0.0: _row(
-      cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval, evaluated, t_drain)
+  init = jit("init")
+  keys, hp = sharding.put(program.seed_keys(cfg), sh), sharding.put(program.per_seed_hparams(cfg), sh)
+  progs = {"updates": jit("updates", donate=True), "collect": jit("collect", donate=True)}
+  if with_eval and cfg.eval_in_stream:
+    progs.update({f"eval_{k}": jit(f"eval_{k}", donate=True) for k in ("start", "drain", "finish")})
+  elif with_eval:
+    progs["eval"] = jit("eval")
+  if compile_ahead:
+    abstract = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh, weak_type=s.weak_type),
+                            jax.eval_shape(init, keys, hp))
+    progs = {k: loop.compile_ahead(f, abstract) for k, f in progs.items()}
+  state = init(keys, hp)
+  print(f"seeds {cfg.seeds}, {cfg.task} {cfg.variant} {cfg.distractor}"
+        f"{' (every program compiling at once)' if compile_ahead else ''}:", flush=True)
+  state, t_upd, first_upd = _time(progs["updates"], state, repeats, "updates")
+  state, t_col, first_col = _time(progs["collect"], state, repeats, "collect")
+  row = lambda t_eval, first_eval, evaluated, t_drain=0.0: {**_row(
+      cfg, env, mesh, t_upd, t_col, t_eval, first_upd, first_col, first_eval, evaluated, t_drain),
+      "compile_ahead": compile_ahead}
   unevaluated = row(0.0, 0.0, False)
   if not with_eval:
     return unevaluated
   if on_partial is not None:
     on_partial(unevaluated)
   if cfg.eval_in_stream:
-    t_eval, first_eval, t_drain = _time_stream_eval(jit, state, repeats)
+    t_eval, first_eval, t_drain = _time_stream_eval(progs, state, repeats)
     return row(t_eval, first_eval, True, t_drain)
-  _, t_eval, first_eval = _time(jit("eval"), state, repeats, "eval", returns_state=False)
+  _, t_eval, first_eval = _time(progs["eval"], state, repeats, "eval", returns_state=False)
   return row(t_eval, first_eval, True)
 
 
-def _time_stream_eval(jit, state, repeats):
+def _time_stream_eval(programs, state, repeats):
   """eval_in_stream: (start + finish s per evaluation, their first calls' s, drain s). The
   episodes themselves run inside `collect` (timed with the eval envs in it); the drain, ticking the
   eval envs alone through a whole episode here, happens once, at the end of a run."""
-  progs = {k: jit(f"eval_{k}", donate=True) for k in ("start", "drain", "finish")}
+  progs = {k: programs[f"eval_{k}"] for k in ("start", "drain", "finish")}
   times = {k: [] for k in progs}
   for _ in range(repeats + 1):
     for name, fn in progs.items():
@@ -150,6 +165,11 @@ def main(argv=None):
   p.add_argument("--repeats", type=int, default=3)
   p.add_argument("--no-eval", action="store_true",
                  help="leave evaluation out of the projection (skips compiling the eval program)")
+  p.add_argument("--compile-ahead", action="store_true",
+                 help="start every program's compile at once, in threads (as `mjx-infopower "
+                      "train` does); each phase's first call waits for its own: less wall time on "
+                      "a many-core GPU host. The first phases' timed calls may overlap the later "
+                      "programs' compiles (host cores shared; a GPU program hardly notices)")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
@@ -170,7 +190,8 @@ def main(argv=None):
 
   for n in args.seeds:
     cfg = config_lib.load(args.preset, **{**over, "seeds": n})
-    rows.append(bench(cfg, args.repeats, with_eval=not args.no_eval, on_partial=partial))
+    rows.append(bench(cfg, args.repeats, with_eval=not args.no_eval, on_partial=partial,
+                      compile_ahead=args.compile_ahead))
     r = rows[-1]
     print(f"seeds {n}: collect {r['collect_s_per_iteration']:.3f}s/it, updates {r['updates_s_per_iteration']:.3f}s/it, "
           f"eval {r['eval_s_per_call']:.3f}s x {r['evals']}", flush=True)

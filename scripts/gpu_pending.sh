@@ -44,10 +44,13 @@ kernel_tests_rest() {
 encoder_s8() { timeout "$1" python3 scripts/profile_agent.py --seeds 0,8 --parts encoder --conv-impl patches,s2d,seedloop \
   --out "$OUT/prof_s8_enc.json"; }
 # walker_train LIMIT SEEDS REPEATS OUT [--set KEY=VALUE ...]: issue 4's training-program throughput
-# (bench_train.py) on walker-walk, infopower-nwj, natural distractors, in $FAST, to $OUT/OUT
+# (bench_train.py) on walker-walk, infopower-nwj, natural distractors, in $FAST, to $OUT/OUT.
+# Since the forty-ninth session with --compile-ahead: every program compiles at once in threads
+# (the 8-seed call of part 14 spent ~130 s compiling updates and collection one after the other,
+# then ran out of time in the three eval programs' compiles)
 walker_train() { local limit=$1 seeds=$2 repeats=$3 out=$4; shift 4
   timeout "$limit" python3 scripts/bench_train.py --task walker-walk --variant infopower-nwj --seeds "$seeds" \
-    --distractor natural --repeats "$repeats" "$@" --set "$FAST" --out "$OUT/$out"; }
+    --distractor natural --repeats "$repeats" --compile-ahead "$@" --set "$FAST" --out "$OUT/$out"; }
 # step NAME LIMIT CMD...: CMD under `timeout`, its limit cut to what DEADLINE (epoch seconds, if
 # set) leaves; skipped when under 60 s are left, or when NAME finished (exit 0) in an earlier call
 # on this warm machine ($DONE), so a part cut by one call's limit goes on in the next
@@ -248,6 +251,10 @@ case "${1:-1}" in
     --set eval_in_stream=true
   ;;
 14)
+  # Measured (H200, forty-ninth session, 372 s limit): updates 4.720 s + collection 0.478 s =
+  # 86.9 min per 1M without the evaluations' start/finish/drain, whose three programs were still
+  # compiling at the limit. Prediction with --compile-ahead (H200 or H100): the eval programs'
+  # start + finish ~0.03-0.1 s, the drain ~7 s, the projection +0.1-0.3 min (H200 ~87.1).
   # 11's 8-seed row with the evaluations in the stream: the 8-seed projection with its
   # evaluations (part 11's 8-seed row measured 97.0 min per 1M without them on an H100, forty-sixth
   # session: updates 5.273 s, collection 0.526 s per iteration; its eval-program step was cut in

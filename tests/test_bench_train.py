@@ -62,3 +62,24 @@ def test_evaluations_in_the_stream_cost_their_start_finish_and_one_drain(fakes, 
             + prefill * row["collect_s_per_iteration"] + row["evals"] * row["eval_s_per_call"]
             + row["eval_drain_s"]) / 60
   assert row["projected_minutes"] == pytest.approx(expect)
+
+
+def test_compile_ahead_compiles_every_phase_before_the_first_is_timed(fakes, tmp_path, monkeypatch):
+  out = tmp_path / "r.json"
+  started, timed = [], []
+  ahead, time_ = bench_train.loop.compile_ahead, bench_train._time
+
+  def spy_ahead(jitted, abstract, check=None):
+    started.append(len(timed))             # how many phases had been timed when it was submitted
+    return ahead(jitted, abstract, check)
+
+  def spy_time(fn, state, repeats, name, returns_state=True):
+    timed.append(name)
+    return time_(fn, state, repeats, name, returns_state)
+
+  monkeypatch.setattr(bench_train.loop, "compile_ahead", spy_ahead)
+  monkeypatch.setattr(bench_train, "_time", spy_time)
+  bench_train.main(ARGS + ["--compile-ahead", "--out", str(out)])
+  (row,) = json.loads(out.read_text())["results"]
+  assert started == [0, 0, 0] and timed == ["updates", "collect", "eval"]   # updates, collect, eval
+  assert row["compile_ahead"] is True and row["evaluated"] and row["eval_s_per_call"] > 0

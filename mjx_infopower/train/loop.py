@@ -208,12 +208,12 @@ def run(cfg: config_lib.TrainConfig, logdir: str, resume: bool = False,
   # program on about one core, so on 2 cores the start-up overlaps. (A finished run resumed
   # compiles nothing.)
   if start < n_iter:
-    iter_v = _compile_ahead(iter_v, abstract, memory_check("iteration"))
+    iter_v = compile_ahead(iter_v, abstract, memory_check("iteration"))
   if in_stream is not None:
     if start < n_iter:
       in_stream.compile_ahead(abstract, memory_check)
   elif start < n_iter or not resume:
-    eval_v = _compile_ahead(eval_v, abstract, memory_check("evaluation"))
+    eval_v = compile_ahead(eval_v, abstract, memory_check("evaluation"))
   fresh = False          # this call made the run dir (or found it empty): a refusal undoes it
   if not resume:
     made_dir = not os.path.isdir(logdir)
@@ -321,9 +321,9 @@ class _StreamEvals:
     self.start_v, self.finish_v, self.drain_v = (programs[k] for k in ("eval_start", "eval_finish", "eval_drain"))
 
   def compile_ahead(self, abstract, memory_check) -> None:
-    self.start_v = _compile_ahead(self.start_v, abstract)
-    self.finish_v = _compile_ahead(self.finish_v, abstract, memory_check("evaluation"))
-    self.drain_v = _compile_ahead(self.drain_v, abstract)
+    self.start_v = compile_ahead(self.start_v, abstract)
+    self.finish_v = compile_ahead(self.finish_v, abstract, memory_check("evaluation"))
+    self.drain_v = compile_ahead(self.drain_v, abstract)
 
   def programs(self) -> tuple:
     return self.start_v, self.finish_v, self.drain_v
@@ -360,8 +360,8 @@ class _StreamEvals:
     return self.finish_done(state, it, logger, last)
 
 
-def _compile_ahead(jitted, abstract, check: Callable | None = None) -> Callable:
-  """`jitted`, compiled for `abstract` on a daemon thread; calling the result waits for the
+def compile_ahead(jitted, abstract, check: Callable | None = None) -> Callable:
+  """`jitted` (also scripts/bench_train.py --compile-ahead), compiled for `abstract` on a daemon thread; calling the result waits for the
   compile, runs `check(executable)` the first time (it may raise), then runs the executable. The
   process waits for the thread at exit."""
   out: dict = {}
