@@ -337,6 +337,11 @@ case "${1:-1}" in
     --hoist 1 --iters 30 --no-flops --out "$OUT/agent_variants_bf16_s1.json"
   timeout 290 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 8 --no-single \
     --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_variants_bf16_s8.json"
+  # issue 3's aggregate target also counts 16 seeds, not measured since the thirty-ninth session's
+  # settings (bf16 + unroll 5 at 16: 145.7 seed-updates/s, H200, twenty-ninth session).
+  # Prediction (H200): 185-205 seed-updates/s at 16 (176.9 at 8; 8 -> 16 gained 7% in bf16 then).
+  timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 16 --no-single \
+    --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_nwj_bf16_s16.json"
   ;;
 19)
   # Done (H200, forty-ninth session, three calls of 580 + 420 + 290 s: every step finished, the
