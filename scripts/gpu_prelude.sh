@@ -22,4 +22,5 @@ if ls .gpu_cache/agent-*.npz.gz >/dev/null 2>&1; then
   export MJX_INFOPOWER_CACHE=${MJX_INFOPOWER_CACHE:-/tmp/mjx_infopower_cache}
   mkdir -p "$MJX_INFOPOWER_CACHE"
   for f in .gpu_cache/agent-*.npz.gz; do gunzip -c "$f" > "$MJX_INFOPOWER_CACHE/$(basename "$f" .gz)"; done
+  echo "agent-behind-agent videos: the CPU's recordings from .gpu_cache (for timing; learning calls do not carry it)"
 fi

@@ -361,9 +361,9 @@ class _StreamEvals:
 
 
 def compile_ahead(jitted, abstract, check: Callable | None = None) -> Callable:
-  """`jitted` (also scripts/bench_train.py --compile-ahead), compiled for `abstract` on a daemon thread; calling the result waits for the
+  """`jitted`, compiled for `abstract` on a daemon thread; calling the result waits for the
   compile, runs `check(executable)` the first time (it may raise), then runs the executable. The
-  process waits for the thread at exit."""
+  process waits for the thread at exit. (Also used by scripts/bench_train.py --compile-ahead.)"""
   out: dict = {}
 
   def work():
