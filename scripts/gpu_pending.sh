@@ -10,7 +10,7 @@
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
 # 8-seed update; 17 = issue 2's cheetah and walker rows after 7; 18 = 13 and 14 with 62 envs x 8
 # ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable) with
-# carry [".whl", ".gpu_extra"] (.whl from ../shared/device/wheels.sh, .gpu_extra from
+# carry [".whl", ".gpu_extra"] (size: scripts/carry_size.sh; .whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
 # time limit still returns what it measured. Each step has its own limit so one slow step cannot
