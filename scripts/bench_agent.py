@@ -17,6 +17,7 @@ CPU smoke:
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import itertools
 import json
 import os
@@ -78,7 +79,15 @@ def update_flops(variant, args, overrides, seeds: int = 0) -> float:
   return float((cost or {}).get("flops", float("nan")))   # None on some backends (jax 0.11 CUDA)
 
 
-def bench_one(variant, dtype, seeds, args, overrides):
+def _timed_compile(lowered):
+  t0 = time.perf_counter()
+  exe = lowered.compile()
+  return exe, time.perf_counter() - t0
+
+
+def prepare_one(variant, dtype, seeds, args, overrides, pool):
+  """One row's agent, train state and batch, its update traced and lowered here and handed to
+  `pool` to compile (several rows' compiles run at once with --compile-workers N > 1)."""
   agent = agents.make(variant, (args.image, args.image, 3), args.action_size,
                       compute_dtype=dtype, horizon=args.horizon, scan_unroll=args.unroll,
                       **overrides)
@@ -91,9 +100,21 @@ def bench_one(variant, dtype, seeds, args, overrides):
   step_keys = lambda i: (jax.random.split(jax.random.PRNGKey(2 + i), seeds) if seeds
                          else jax.random.PRNGKey(2 + i))
   t0 = time.perf_counter()
+  lowered = run.lower(ts, batch, step_keys(0))
+  return {"variant": variant, "dtype": dtype, "seeds": seeds, "ts": ts, "batch": batch,
+          "step_keys": step_keys, "lower_s": time.perf_counter() - t0,
+          "compiled": pool.submit(_timed_compile, lowered)}
+
+
+def measure_one(prep, args):
+  """The row of a prepared update: waits for its compile, then one call, --warmup calls and
+  --iters timed calls (the train state donated and threaded on)."""
+  run, compile_s = prep["compiled"].result()
+  ts, batch, step_keys, seeds = prep["ts"], prep["batch"], prep["step_keys"], prep["seeds"]
+  t0 = time.perf_counter()
   ts, loss = run(ts, batch, step_keys(0))
   jax.block_until_ready((ts, loss))
-  compile_s = time.perf_counter() - t0
+  first_s = time.perf_counter() - t0
   for i in range(args.warmup):
     ts, loss = run(ts, batch, step_keys(1 + i))
   jax.block_until_ready((ts, loss))
@@ -103,9 +124,13 @@ def bench_one(variant, dtype, seeds, args, overrides):
   jax.block_until_ready((ts, loss))
   secs = time.perf_counter() - t0
   ups = args.iters * args.inner / secs
-  return {"variant": variant, "dtype": dtype, "seeds": max(seeds, 1), "vmapped": bool(seeds),
-          "updates_per_s": ups, "seed_updates_per_s": ups * max(seeds, 1),
-          "ms_per_update": 1e3 / ups, "compile_s": compile_s,
+  # compile_s: trace + lower + compile + the first call, as before --compile-workers (with N > 1
+  # each compile shares the host's cores with the others of its group)
+  return {"variant": prep["variant"], "dtype": prep["dtype"], "seeds": max(seeds, 1),
+          "vmapped": bool(seeds), "updates_per_s": ups, "seed_updates_per_s": ups * max(seeds, 1),
+          "ms_per_update": 1e3 / ups, "compile_s": prep["lower_s"] + compile_s + first_s,
+          "lower_s": prep["lower_s"], "xla_compile_s": compile_s,
+          "compile_workers": args.compile_workers,
           "final_loss_finite": bool(jnp.all(jnp.isfinite(loss)))}
 
 
@@ -138,9 +163,14 @@ def main(argv=None):
                  help="comma-separated AgentConfig.conv_impl values (auto: the default's choice here)")
   p.add_argument("--no-flops", action="store_true",
                  help="skip the FLOP count per update (XLA's cost analysis, lowering only)")
+  p.add_argument("--compile-workers", type=int, default=1,
+                 help="rows whose updates compile at once (threads), then are timed one by one with "
+                      "no compile running; 1 (default): each row compiles just before it is timed")
   p.add_argument("--out", default="results.json")
   outputs.add_overwrite_flag(p)
   args = p.parse_args(argv)
+  if args.compile_workers < 1:
+    p.error(f"--compile-workers must be >= 1, got {args.compile_workers}")
   outputs.check_new(p, args, args.out)
   hoists = args.hoist.split(",")
   if any(h not in ("0", "1") for h in hoists):
@@ -173,13 +203,28 @@ def main(argv=None):
   rows = []
   flops = {}   # variant -> FLOPs per seed-update (the same for every conv form and dtype)
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
-  grid = itertools.product(args.variants.split(","), args.conv_impl.split(","),
-                           args.dtypes.split(","), [h == "1" for h in hoists], aligns,
-                           conv_aligns, configs)
-  for variant, impl, dtype, hoist, align, calign, s in grid:
-    r = bench_one(variant, dtype, s, args,
-                  dict(overrides, conv_impl=impl, hoist_scan_grads=hoist, dense_align=align,
-                       conv_in_align=calign))
+  grid = list(itertools.product(args.variants.split(","), args.conv_impl.split(","),
+                                args.dtypes.split(","), [h == "1" for h in hoists], aligns,
+                                conv_aligns, configs))
+  pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
+
+  def prepare(cell):
+    variant, impl, dtype, hoist, align, calign, s = cell
+    return prepare_one(variant, dtype, s, args, dict(overrides, conv_impl=impl, hoist_scan_grads=hoist,
+                                                     dense_align=align, conv_in_align=calign), pool)
+
+  # groups of --compile-workers rows: traced one after another, compiled together, then timed
+  # one by one once every compile of the group has ended (no compile runs during a timing)
+  groups = [grid[i:i + args.compile_workers] for i in range(0, len(grid), args.compile_workers)]
+  def timed_rows():
+    for group in groups:
+      preps = [prepare(cell) for cell in group]
+      concurrent.futures.wait([q["compiled"] for q in preps])
+      for cell, q in zip(group, preps):
+        yield cell, measure_one(q, args)
+        q.clear()   # this row's state and batch freed before the next row runs
+
+  for (variant, impl, dtype, hoist, align, calign, s), r in timed_rows():
     align = agents_config.resolve_dense_align(align)                 # what it ran at here
     calign = agents_config.resolve_conv_in_align(calign, dtype)
     r["hoist_scan_grads"], r["dense_align"], r["conv_in_align"] = hoist, align, calign
@@ -200,6 +245,7 @@ def main(argv=None):
           f"{r['tflops_per_s']:8.2f}", flush=True)
     with open(args.out, "w") as f:   # after every row: a run cut by a time limit keeps its rows
       json.dump({"meta": meta, "rows": rows}, f, indent=2)
+  pool.shutdown()
   print("(* = one seed without vmap; TFLOP/s = XLA's FLOP count of one seed's update x seed-upd/s)")
   for variant, f in flops.items():
     print(f"{variant}: {f / 1e9:.1f} GFLOP per seed-update")

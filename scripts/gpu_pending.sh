@@ -333,10 +333,12 @@ case "${1:-1}" in
   # same encoder, RSSM and behaviour learning; the bounds and heads are small), dreamer 1.5-2.5x
   # slower (its decoder's transposed convs on 2,500 frames).
   V=infopower-nwj,infopower-nce,infopower-nwj-nopolicy,dreamer,c-dreamer,nongenerative-dreamer,inverse-only
+  # (--compile-workers 4, forty-ninth session: 4 rows' updates compile at once, then each is
+  # timed with no compile running; bench_env's compiles overlapped ~2x on this host)
   timeout 280 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 0 --unroll 15 \
-    --hoist 1 --iters 30 --no-flops --out "$OUT/agent_variants_bf16_s1.json"
+    --hoist 1 --iters 30 --no-flops --compile-workers 4 --out "$OUT/agent_variants_bf16_s1.json"
   timeout 290 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 8 --no-single \
-    --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_variants_bf16_s8.json"
+    --unroll 15 --hoist 1 --iters 10 --no-flops --compile-workers 4 --out "$OUT/agent_variants_bf16_s8.json"
   # issue 3's aggregate target also counts 16 seeds, not measured since the thirty-ninth session's
   # settings (bf16 + unroll 5 at 16: 145.7 seed-updates/s, H200, twenty-ninth session).
   # Prediction (H200): 185-205 seed-updates/s at 16 (176.9 at 8; 8 -> 16 gained 7% in bf16 then).

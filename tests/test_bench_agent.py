@@ -1,0 +1,54 @@
+"""scripts/bench_agent.py --compile-workers: rows compile in groups and are timed in the grid's
+order, and no compile runs while a row is timed (fakes in place of the agent: no XLA here)."""
+import json
+import threading
+import time
+
+import pytest
+
+from tests import script_module
+
+bench_agent = script_module.load("bench_agent")
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_rows_compile_in_groups_and_are_timed_with_no_compile_running(tmp_path, monkeypatch, workers):
+  events, lock = [], threading.Lock()
+
+  def note(what, row, t0):
+    with lock:
+      events.append((what, row, t0, time.perf_counter()))
+
+  def fake_prepare(variant, dtype, seeds, args, overrides, pool):
+    def compile_():
+      t0 = time.perf_counter()
+      time.sleep(0.2)
+      note("compile", (variant, seeds), t0)
+      return None, 0.2
+    return {"variant": variant, "dtype": dtype, "seeds": seeds, "compiled": pool.submit(compile_)}
+
+  def fake_measure(q, args):
+    q["compiled"].result()
+    t0 = time.perf_counter()
+    time.sleep(0.05)
+    note("measure", (q["variant"], q["seeds"]), t0)
+    return {"variant": q["variant"], "dtype": q["dtype"], "seeds": max(q["seeds"], 1),
+            "vmapped": bool(q["seeds"]), "updates_per_s": 1.0, "seed_updates_per_s": 1.0,
+            "ms_per_update": 1e3, "compile_s": 0.2}
+
+  monkeypatch.setattr(bench_agent, "prepare_one", fake_prepare)
+  monkeypatch.setattr(bench_agent, "measure_one", fake_measure)
+  out = tmp_path / "r.json"
+  bench_agent.main(["--variants", "infopower-nwj,dreamer", "--dtypes", "float32", "--seeds", "2",
+                    "--no-flops", "--compile-workers", str(workers), "--out", str(out)])
+  grid = [("infopower-nwj", 0), ("infopower-nwj", 2), ("dreamer", 0), ("dreamer", 2)]
+  assert [e[1] for e in events if e[0] == "measure"] == grid               # timed in grid order
+  rows = json.loads(out.read_text())["rows"]
+  assert [(r["variant"], r["seeds"] if r["vmapped"] else 0) for r in rows] == grid
+  compiles = [e for e in events if e[0] == "compile"]
+  for _, row, m0, m1 in (e for e in events if e[0] == "measure"):
+    assert all(c1 <= m0 or c0 >= m1 for _, _, c0, c1 in compiles), f"a compile ran while {row} was timed"
+  start = {row: c0 for _, row, c0, _ in compiles}
+  end = {row: c1 for _, row, _, c1 in compiles}
+  overlapped = start[grid[1]] < end[grid[0]]       # the second row's compile began before the first's ended
+  assert overlapped == (workers > 1)
