@@ -22,14 +22,18 @@ import itertools
 import json
 import os
 import platform
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from mjx_infopower import agents
-from mjx_infopower import outputs
-from mjx_infopower.agents import config as agents_config
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from mjx_infopower import agents  # noqa: E402
+from mjx_infopower import outputs  # noqa: E402
+from mjx_infopower.agents import config as agents_config  # noqa: E402
+from scripts.bench_env import timed_compile  # noqa: E402
 
 
 def random_batch(rng, seeds, batch, length, image, action_size):
@@ -79,12 +83,6 @@ def update_flops(variant, args, overrides, seeds: int = 0) -> float:
   return float((cost or {}).get("flops", float("nan")))   # None on some backends (jax 0.11 CUDA)
 
 
-def _timed_compile(lowered):
-  t0 = time.perf_counter()
-  exe = lowered.compile()
-  return exe, time.perf_counter() - t0
-
-
 def prepare_one(variant, dtype, seeds, args, overrides, pool):
   """One row's agent, train state and batch, its update traced and lowered here and handed to
   `pool` to compile (several rows' compiles run at once with --compile-workers N > 1)."""
@@ -103,7 +101,7 @@ def prepare_one(variant, dtype, seeds, args, overrides, pool):
   lowered = run.lower(ts, batch, step_keys(0))
   return {"variant": variant, "dtype": dtype, "seeds": seeds, "ts": ts, "batch": batch,
           "step_keys": step_keys, "lower_s": time.perf_counter() - t0,
-          "compiled": pool.submit(_timed_compile, lowered)}
+          "compiled": pool.submit(timed_compile, lowered)}
 
 
 def measure_one(prep, args):

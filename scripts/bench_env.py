@@ -97,13 +97,14 @@ def render_options(impl: str) -> dict:
   return {"render_impl": impl}
 
 
-def _timed_compile(lowered, what: str):
-  """(compiled, seconds); says so on stderr as it ends (a row cut by a time limit then still
-  says where its time went)."""
+def timed_compile(lowered, what: str | None = None):
+  """(compiled, seconds); with `what`, says so on stderr as it ends (a row cut by a time limit
+  then still says where its time went). Also bench_agent's rows' compile."""
   t0 = time.perf_counter()
   compiled = lowered.compile()
   dt = time.perf_counter() - t0
-  print(f"    {what}: compiled in {dt:.1f}s", file=sys.stderr, flush=True)
+  if what is not None:
+    print(f"    {what}: compiled in {dt:.1f}s", file=sys.stderr, flush=True)
   return compiled, dt
 
 
@@ -156,11 +157,11 @@ def prepare_ours(task: str, batch: int, mode: str, args, pool, resets: dict) -> 
   key = (task, batch, mode == "composite")
   if key not in resets:
     lowered = reset.lower(consts, jax.random.split(jax.random.PRNGKey(0), batch))
-    resets[key] = {"compiled": pool.submit(_timed_compile, lowered, f"{task} {mode} B={batch} reset"),
+    resets[key] = {"compiled": pool.submit(timed_compile, lowered, f"{task} {mode} B={batch} reset"),
                    "shape": lowered.out_info, "state": None}
   run_lowered = run.lower(consts, resets[key]["shape"], jax.random.PRNGKey(1))
   return {"task": task, "batch": batch, "mode": mode, "consts": consts, "reset": resets[key], "make_s": make_s,
-          "compiled": pool.submit(_timed_compile, run_lowered, f"{task} {mode} B={batch} step")}
+          "compiled": pool.submit(timed_compile, run_lowered, f"{task} {mode} B={batch} step")}
 
 
 def measure_ours(p: dict, args) -> dict:
