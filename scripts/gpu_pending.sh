@@ -8,7 +8,7 @@
 # throughput, --collect-steps, at 1 and 8 seeds; 12 = every agent variant's update rate; 13 = 11's
 # one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
-# 8-seed update; 17 = issue 2's cheetah and walker rows after 7; 18 = 13 and 14 with 62 envs x 8
+# 8-seed update; 17 = issue 2's cheetah and walker rows after 7 (7 and 17 done, in 19); 18 = 13 and 14 with 62 envs x 8
 # ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable) with
 # carry [".whl", ".gpu_extra"] (size: scripts/carry_size.sh; .whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
@@ -134,45 +134,13 @@ case "${1:-1}" in
     python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 0 --parts update --trace --trace-iters 5 \
     --conv-impl seedloop --out "$OUT/prof_s1_bf16_nocmdbuf.json"
   ;;
-7)
-  # the rest of issue 2's GPU table, quadruped-walk's rows (part 17: cheetah's and walker's)
-  # Measured (H100): forty-second session, quadruped at 8192, physics 77,580 frames/s, + render
-  # with the rolled kernel 72,081 (compile 26.8 s); forty-eighth session, + render 71,717 (compile
-  # 43.4 s), physics 84 at B=1 and 3,997 at B=64 (compiles 32-35 s), but its composite row at 8192
-  # did not finish in 170 s, nor the later rows of each step in their limits: every row also paid
-  # its reset program's compile (which renders the first frame), 20-40 s outside `compile_s`.
-  # bench_env now compiles one reset per task, batch and composited-or-not (the physics and
-  # render rows share it) and prints its time (`reset_s`). Prediction: the 8192 composite row in
-  # 170-230 s (the recording below, reset ~21 s + compile ~35-45 s + 4 calls of ~6 s), within 15% of
-  # physics; B=1 and 64 latency-bound (~12 ms and ~16 ms per agent step, as physics); B=1024
-  # physics 12-20k frames/s.
-  # Found after (CPU): a fresh machine's first natural-distractor env of a task records its
-  # agent-behind-agent videos, compiling the task's step and renderer (quadruped: 72 s on the
-  # 2-core CPU, then 0.2 s from the disk cache), so the 8192 composite step's 170 s held ~70 s of
-  # recording + ~21 s reset + ~35 s step compile (compiled for an H100 offline on the CPU host:
-  # scripts/hlo_offline_env.py) + ~25 s of timing. bench_env prints `make_s` now.
-  timeout 270 $B --tasks quadruped-walk --batch-sizes 8192 --modes composite --out "$OUT/env_quadruped_8192.json"
-  timeout 300 $B --tasks quadruped-walk --batch-sizes 1,64,1024 --modes render,composite \
-    --out "$OUT/env_quadruped_small.json"
+7|17)
+  # issue 2's quadruped (7) and cheetah / walker (17) rows: all measured by part 19 (H200,
+  # forty-ninth session), which holds their steps; their predictions and results are in
+  # docs/PERF_NOTES.md (forty-eighth and forty-ninth sessions)
+  echo "part $1: done, folded into part 19"
   ;;
-17)
-  # issue 2's GPU table, cheetah-run's and walker-walk's owed rows (fused kernel, shadows,
-  # natural). Measured (H100): physics 694 (B=1, forty-eighth session), 713 and 27,208 (B=1, 64,
-  # forty-second), 391,487 (B=1024) and + render 316,599 (B=1024, forty-eighth session). Prediction:
-  # cheetah render and composite at B=1 and 64 within 10% of physics (latency-bound, ~1.4 and
-  # ~2.4 ms per agent step), composite at 1024 within 3% of render (it cost cheetah 0.6% at
-  # 8192); walker render and composite at 1024 ~60-70k (its physics 70,621 at 1024, latency
-  # still a share there). The first step compiles its 4 rows' programs at once in threads
-  # (bench_env --compile-workers, forty-eighth session; timed after, with no compile running):
-  # if XLA:GPU compiles outside the GIL on the 16-core host, the step takes ~max instead of the
-  # sum of its compiles (~90 s instead of ~200); on the 2-core CPU it gained nothing.
-  # (composite rows on a fresh machine also record the task's agent-behind-agent videos first:
-  # ~45-70 s, see part 7)
-  timeout 230 $B --tasks cheetah-run --batch-sizes 1,64 --modes render,composite --compile-workers 4 \
-    --out "$OUT/env_cheetah_small.json"
-  timeout 120 $B --tasks cheetah-run --batch-sizes 1024 --modes composite --out "$OUT/env_cheetah_1024.json"
-  timeout 220 $B --tasks walker-walk --batch-sizes 1024 --modes render,composite --out "$OUT/env_walker_1024.json"
-  ;;
+
 8)
   # 4 with K = 16 walker episodes collected in parallel per iteration and 16x the updates, so the
   # paper's ratio (100 updates per 1,000 env steps) holds but the policy changes every 16 episodes
@@ -356,7 +324,8 @@ case "${1:-1}" in
   # Owed: quadruped composite 8192, physics 1024, render and composite 1, 64, 1024; cheetah render
   # and composite 1, 64, composite 1024; walker render and composite 1024 with the fused kernel
   # (its 1024 rows are the first session's XLA renderer); cartpole composite 1024.
-  # Predictions (H100), besides parts 7 and 17's: make_s < 2 s in every composite row (the videos
+  # Predictions (H100), besides parts 7 and 17's (docs/PERF_NOTES.md, forty-eighth and
+  # forty-ninth sessions): make_s < 2 s in every composite row (the videos
   # from the cache); with --compile-workers N the step's wall ~ the longest of its compiles plus
   # the timings, if XLA:GPU compiles outside the GIL (16 cores); cartpole composite 1024 within
   # 10% of its render 1024.
