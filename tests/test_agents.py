@@ -268,6 +268,40 @@ def test_padded_mlps_equal_the_unpadded_ones():
     agents.AgentConfig(conv_in_align=-2)
 
 
+def test_value_once_equals_two_forwards():
+  """value_once's fast path (one forward of the value net read two ways, a custom VJP routing each
+  gradient: behavior.actor_and_critic_view) against Dreamer's two forwards (value_once=False) on
+  fresh random params and start states, under vmap over 2 seeds: the same losses and metrics and
+  the same actor and value gradients to float summation order, with fewer matmuls."""
+  fast = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
+  ref = agents.make("infopower-nwj", OBS, A, value_once=False, **agents.DEBUG_OVERRIDES)
+  assert fast.config.value_once and agents.AgentConfig().value_once   # the default
+  ts = jax.vmap(fast.init)(jax.random.split(jax.random.PRNGKey(21), 2))
+  start = rssm.zero_state(fast.config.deter, fast.config.stoch, (2, 6))
+  start = jax.tree.map(lambda x: x + jax.random.normal(jax.random.PRNGKey(22), x.shape), start)
+
+  def grads(a, params, start, w):
+    loss = lambda ap, vp: behavior.behavior_loss(a.nets, a.config, ap, vp, params["model"], start,
+                                                 w, jax.random.PRNGKey(23))
+    return jax.grad(loss, argnums=(0, 1), has_aux=True)(params["actor"], params["value"])
+  run = {a: jax.vmap(functools.partial(grads, a)) for a in (fast, ref)}
+  (g_fast, m_fast), (g_ref, m_ref) = (fast_jit(run[a])(ts.params, start, ts.emp_weight) for a in (fast, ref))
+  for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(g_ref)[0], jax.tree.leaves(g_fast)):
+    err = float(jnp.max(jnp.abs(x - y))) / (float(jnp.max(jnp.abs(x))) + 1e-12)
+    assert err < 1e-5, (jax.tree_util.keystr(path), err)
+  jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7), m_ref, m_fast)
+  # not vacuous: both networks get gradients, through the value net's input (the actor's) too
+  for g in g_ref:
+    assert min(float(jnp.max(jnp.abs(x))) for x in jax.tree.leaves(g)) > 1e-8
+  # fewer FLOPs once compiled (XLA drops the half of each pullback that is not returned; before
+  # that, the custom VJP's jaxpr holds both pullbacks whole)
+  def flops(a):
+    cost = jax.jit(run[a]).lower(ts.params, start, ts.emp_weight).compile(_FAST).cost_analysis()
+    return float((cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"])
+  f = {a: flops(a) for a in (fast, ref)}
+  assert f[fast] < f[ref], f
+
+
 @pytest.mark.parametrize("scale", [0.01, 100.0])   # below and above the clip at 1
 def test_clip_by_global_norm_equals_optax(scale):
   """The agent's clipping (one concatenated reduction for the norm) on a fresh random tree: equal

@@ -107,7 +107,8 @@ def test_resume_takes_the_runs_config_json_and_its_compile_level(tmp_path):
 def test_a_run_from_before_a_changed_agent_default_resumes_with_the_defaults_it_ran_with(tmp_path):
   """empowerment_center became the variants' default in the thirty-fifth session; a config.json
   (or checkpoint) written before has no `agent_defaults`, reads as revision 1 and so resumes
-  uncentred, while a new run is centred. A checkpoint of revision 1 against a revision-2 config
+  uncentred, while a new run is centred (and revisions 1 and 2 run without value_once, the
+  fiftieth session's default). A checkpoint of revision 1 against a revision-2 config
   is refused naming the field."""
   from mjx_infopower.agents import config as agents_config
   from mjx_infopower.train import checkpoint
@@ -123,12 +124,16 @@ def test_a_run_from_before_a_changed_agent_default_resumes_with_the_defaults_it_
   assert config.TrainConfig.from_saved(old) == resumed
   assert center(_parse(["--logdir", str(run), "--resume", "--agent", "empowerment_center=true"]))
   fresh = config.load("debug")
-  assert fresh.agent_defaults == 2 and center(fresh) is True
+  assert fresh.agent_defaults == 3 and center(fresh) is True
   assert center(config.load("debug", variant="dreamer")) is False       # no policy bonus
-  with pytest.raises(checkpoint.CheckpointError, match="agent_defaults: checkpoint 1 vs now 2"):
+  # value_once (fiftieth session; revision 3): revisions 1 and 2 resume with Dreamer's two forwards
+  once = lambda cfg: agents_config.load(cfg.variant, cfg.agent_overrides()).value_once
+  assert once(resumed) is False and once(config.load("debug", agent_defaults=2)) is False
+  assert once(fresh) is True
+  with pytest.raises(checkpoint.CheckpointError, match="agent_defaults: checkpoint 1 vs now 3"):
     checkpoint.check_config({"config": old, "capacity": 7}, fresh, "ck", 7)
   with pytest.raises(ValueError, match="config.agent_defaults must be one of"):
-    config.load("debug", agent_defaults=3)
+    config.load("debug", agent_defaults=4)
 
 
 def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():

@@ -17,6 +17,8 @@ gradient); world-model parameters are constants here.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -76,6 +78,31 @@ def make_policy(nets):
   return policy
 
 
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def actor_and_critic_view(apply, params, x):
+  """(y, y) for y = apply(params, x), one forward read two ways: the first output's gradient goes
+  to x alone (as apply(stop_gradient(params), x)), the second's to params alone (as
+  apply(params, stop_gradient(x))). behavior_loss's value net, whose targets for the actor and
+  whose regression for the value loss are the same forward on the imagined states (Dreamer's two
+  calls: `value_once=False`, the reference)."""
+  y = apply(params, x)
+  return y, y
+
+
+def _view_fwd(apply, params, x):
+  y, vjp = jax.vjp(apply, params, x)
+  return (y, y), vjp
+
+
+def _view_bwd(apply, vjp, cotangents):
+  to_x, to_params = cotangents
+  # two pullbacks of one linearisation; XLA drops the half of each that is not returned
+  return vjp(to_params)[0], vjp(to_x)[1]
+
+
+actor_and_critic_view.defvjp(_view_fwd, _view_bwd)
+
+
 def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params, model_params,
                   start, emp_weight, rng):
   """Actor loss + value loss on one imagined rollout; returns (loss, metrics).
@@ -104,14 +131,18 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
     bonus = (empowerment.bound(log_q, log_pi) if cfg.policy_entropy else log_q)  # [H, N]
     reward = reward + emp_weight * bonus
     metrics["behavior/empowerment"] = jnp.mean(bonus)
-  value = nets.value.apply(jax.lax.stop_gradient(value_params), feat[1:])[..., 0]  # [H, N]
+  if cfg.value_once:   # one forward of V on z_1..z_H for the returns and the value regression
+    value, value_pred = actor_and_critic_view(nets.value.apply, value_params, feat[1:])
+    value, value_pred = value[..., 0], value_pred[:-1, :, 0]                 # [H, N], [H-1, N]
+  else:
+    value = nets.value.apply(jax.lax.stop_gradient(value_params), feat[1:])[..., 0]  # [H, N]
+    value_pred = nets.value.apply(value_params, jax.lax.stop_gradient(feat[1:-1]))[..., 0]
   assert reward.shape == value.shape == (H, N), (reward.shape, value.shape, (H, N))
   # Dreamer: returns for states 1..H-1, bootstrapped with V(z_H).
   with jax.named_scope("returns"):
     returns = lambda_return(reward[:-1], value[:-1], value[-1], cfg.discount, cfg.lambda_)
   weight = cfg.discount ** jnp.arange(H - 1, dtype=jnp.float32)[:, None]      # [H-1, 1]
   actor_loss = -jnp.mean(weight * returns)
-  value_pred = nets.value.apply(value_params, jax.lax.stop_gradient(feat[1:-1]))[..., 0]
   value_loss = jnp.mean(weight * 0.5 * (value_pred - jax.lax.stop_gradient(returns)) ** 2)
   metrics.update({"loss/actor": actor_loss, "loss/value": value_loss,
                   "behavior/return": jnp.mean(returns), "behavior/entropy": -jnp.mean(log_pi)})

@@ -188,6 +188,11 @@ class AgentConfig:
                                   # the backward loop, not one per step (agents/scan_grads.py;
                                   # speed only: fewer kernels per step, same values to float
                                   # summation order)
+  value_once: bool = True         # the value net's forward on the imagined states run once for
+                                  # the actor's returns and the value loss, a custom VJP routing
+                                  # each gradient (behavior.actor_and_critic_view); False: two
+                                  # forwards, Dreamer's form and the reference. Speed only: the
+                                  # same values, gradients to float summation order
   dense_align: int = AUTO         # > 1: the MLPs (heads, actor, value) compute at widths rounded
                                   # up to a multiple of this (zero-padded: the same parameters
                                   # and values, to float summation order; networks.PaddedDense).

@@ -26,8 +26,12 @@ DISTRACTORS = ("natural", "procedural", "agent", "shifted-agent", "none")
 # AgentConfig fields whose variant defaults changed, pinned to their old values by a run's
 # `agent_defaults` revision (TrainConfig.agent_overrides); the newest revision pins nothing.
 AGENT_DEFAULTS: dict[int, dict[str, Any]] = {
-    1: {"empowerment_center": False},   # thirty-fifth session: centred by default (README "Decisions")
-    2: {},
+    # thirty-fifth session: centred by default (README "Decisions")
+    1: {"empowerment_center": False, "value_once": False},
+    # fiftieth session: the value net's forward once (agents.behavior.actor_and_critic_view; the
+    # same values, gradients to float summation order, so a run resumes bit for bit only as it ran)
+    2: {"value_once": False},
+    3: {},
 }
 
 
@@ -54,9 +58,10 @@ class TrainConfig:
   image_size: int = _f(64, "observation height = width in pixels")
   action_repeat: int = _f(2, "physics-control steps per agent step")
   agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
-  agent_defaults: int = _f(2, "revision of the agent variants' defaults the agent is resolved with: "
-                           "2 = now; 1 = before empowerment_center became the default (a config.json "
-                           "without this field is 1, so older runs resume as they ran)")
+  agent_defaults: int = _f(3, "revision of the agent variants' defaults the agent is resolved with: "
+                           "3 = now; 2 = before value_once became the default; 1 = before "
+                           "empowerment_center did too (a config.json without this field is 1, so "
+                           "older runs resume as they ran)")
 
   # Seeds and per-seed hyperparameters.
   seeds: int = _f(1, "number of seeds, vmapped in one program (and sharded over devices)")
