@@ -293,25 +293,35 @@ case "${1:-1}" in
     --set eval_in_stream=true
   ;;
 12)
-  # Issue 3 item 7's table, which has only infopower-nwj's and dreamer's rows: every variant of
-  # agents.VARIANTS at one seed (no vmap) and at 8 seeds, in the fastest settings (bf16 + unroll 15
-  # + hoist; the alignments are GPU defaults); float32 and 4 / 16 seeds in a later call.
-  # Prediction (H200: nwj 8.5 ms one seed, 45 ms 8 seeds; an H100 ~1.15x slower): infopower-nce,
-  # -nopolicy, c-dreamer, nongenerative-dreamer and inverse-only within 15% of infopower-nwj (the
-  # same encoder, RSSM and behaviour learning; the bounds and heads are small), dreamer 1.5-2.5x
-  # slower (its decoder's transposed convs on 2,500 frames).
+  # Issue 3 item 7's table, the rows still owed. Measured (H100, fiftieth session; BENCHMARKS.md,
+  # "Fiftieth session" under "Agent"): every variant in bf16 (unroll 15 + hoist + value_once + the
+  # GPU's alignments) at one seed without vmap and at 8 seeds; infopower-nwj at 4 and 16 seeds.
+  # Owed: bf16 at 1 (vmapped), 4 and 16 seeds for the six other variants and at 1 vmapped for
+  # nwj; float32 (the same settings otherwise) at one seed, 1, 4, 8 and 16 for all seven. Run as
+  # `DEADLINE=$(($(date +%s) + 580)) bash scripts/gpu_pending.sh 12` on a warm machine, again in
+  # the next call: finished steps are skipped (part 19's pattern). ~25-55 s of compile a row, 4 at
+  # once (--compile-workers 4, ~2x overlap on the 16-core host).
+  # Predictions (H100, from this session's bf16 rows): bf16 at 16 seeds +5-9% over 8 for every
+  # variant (nwj +6.8%), dreamer 16 seeds may not fit in 80 GB (its 8-seed update 103 ms; it
+  # refuses or falls to ~80 seed-updates/s); float32 0.55-0.7x of bf16 (thirty-ninth session, H200:
+  # one seed 61.3 against 116.3, 8 seeds 103.5 against 171.9).
   V=infopower-nwj,infopower-nce,infopower-nwj-nopolicy,dreamer,c-dreamer,nongenerative-dreamer,inverse-only
-  # (--compile-workers 4, forty-ninth session: 4 rows' updates compile at once, then each is
-  # timed with no compile running; bench_env's compiles overlapped ~2x on this host)
-  timeout 280 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 0 --unroll 15 \
-    --hoist 1 --iters 30 --no-flops --compile-workers 4 --out "$OUT/agent_variants_bf16_s1.json"
-  timeout 290 python3 scripts/bench_agent.py --variants $V --dtypes bfloat16 --seeds 8 --no-single \
-    --unroll 15 --hoist 1 --iters 10 --no-flops --compile-workers 4 --out "$OUT/agent_variants_bf16_s8.json"
-  # issue 3's aggregate target also counts 16 seeds, not measured since the thirty-ninth session's
-  # settings (bf16 + unroll 5 at 16: 145.7 seed-updates/s, H200, twenty-ninth session).
-  # Prediction (H200): 185-205 seed-updates/s at 16 (176.9 at 8; 8 -> 16 gained 7% in bf16 then).
-  timeout 200 python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --seeds 16 --no-single \
-    --unroll 15 --hoist 1 --iters 10 --no-flops --out "$OUT/agent_nwj_bf16_s16.json"
+  V6=infopower-nce,infopower-nwj-nopolicy,dreamer,c-dreamer,nongenerative-dreamer,inverse-only
+  A="python3 scripts/bench_agent.py --unroll 15 --hoist 1 --no-flops --compile-workers 4"
+  step v_bf16_1 240 $A --variants $V --dtypes bfloat16 --seeds 1 --no-single --iters 30 \
+    --out "$OUT/agent_variants_bf16_v1.json"
+  step v_bf16_4 260 $A --variants $V6 --dtypes bfloat16 --seeds 4 --no-single --iters 10 \
+    --out "$OUT/agent_variants_bf16_s4.json"
+  step v_bf16_16 300 $A --variants $V6 --dtypes bfloat16 --seeds 16 --no-single --iters 10 \
+    --out "$OUT/agent_variants_bf16_s16.json"
+  step v_f32_single 260 $A --variants $V --dtypes float32 --seeds 0 --iters 30 \
+    --out "$OUT/agent_variants_f32_single.json"
+  step v_f32_1_4 300 $A --variants $V --dtypes float32 --seeds 1,4 --no-single --iters 10 \
+    --out "$OUT/agent_variants_f32_s1_4.json"
+  step v_f32_8 260 $A --variants $V --dtypes float32 --seeds 8 --no-single --iters 10 \
+    --out "$OUT/agent_variants_f32_s8.json"
+  step v_f32_16 300 $A --variants $V --dtypes float32 --seeds 16 --no-single --iters 5 \
+    --out "$OUT/agent_variants_f32_s16.json"
   ;;
 19)
   # Done (H200, forty-ninth session, three calls of 580 + 420 + 290 s: every step finished, the
