@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
 limit=$((64 * 1024 * 1024))
-bytes=$( { git ls-files -z --cached --others --exclude-standard; for p in "$@"; do [ -e "$p" ] && find "$p" -type f -print0; done; } \
+bytes=$( { git ls-files -z --cached --others --exclude-standard; for p in "$@"; do if [ -e "$p" ]; then find "$p" -type f -print0; fi; done; } \
   | tar --null -cf - -T - 2>/dev/null | wc -c)
 for p in "$@"; do [ -e "$p" ] || echo "missing: $p (it would be removed on the device)"; done
 printf '%s bytes (%.1f MB) of %s (64 MiB): %s\n' "$bytes" "$(echo "$bytes / 1000000" | bc -l)" "$limit" \
