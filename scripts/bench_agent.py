@@ -150,6 +150,8 @@ def main(argv=None):
                  "(0/1): the scans' Dense weight gradients per step (0) or after the loop (1)")
   p.add_argument("--value-once", default="1", help="comma-separated AgentConfig.value_once values "
                  "(0/1): the value net's two forwards on the imagined states (0, Dreamer's) or one (1)")
+  p.add_argument("--trim", default="1", help="comma-separated AgentConfig.trim_last_reward values "
+                 "(0/1): the imagined reward and bonus on states 1..H (0, Dreamer's) or 1..H-1 (1)")
   p.add_argument("--align", default="auto", help="comma-separated AgentConfig.dense_align values: "
                  "the MLPs at widths rounded up to a multiple of it (0: the paper's widths as they "
                  "are; auto: the default's choice here, 64 on a GPU)")
@@ -178,6 +180,9 @@ def main(argv=None):
   onces = args.value_once.split(",")
   if any(v not in ("0", "1") for v in onces):
     p.error(f"--value-once takes comma-separated 0 / 1, got {args.value_once!r}")
+  trims = args.trim.split(",")
+  if any(v not in ("0", "1") for v in trims):
+    p.error(f"--trim takes comma-separated 0 / 1, got {args.trim!r}")
   def alignments(flag, text):   # "auto" -> AgentConfig's AUTO, else integers >= 0
     try:
       values = [agents_config.AUTO if a.strip() == "auto" else int(a) for a in text.split(",")]
@@ -204,18 +209,19 @@ def main(argv=None):
           "host": platform.processor() or platform.machine(), "args": vars(args),
           "xla_flags": os.environ.get("XLA_FLAGS", "")}
   rows = []
-  flops = {}   # variant[:v0] -> FLOPs per seed-update (the same for every conv form and dtype)
+  flops = {}   # variant[:v0][:t0] -> FLOPs per seed-update (the same for every conv form and dtype)
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = list(itertools.product(args.variants.split(","), args.conv_impl.split(","),
                                 args.dtypes.split(","), [h == "1" for h in hoists],
-                                [v == "1" for v in onces], aligns, conv_aligns, configs))
+                                [v == "1" for v in onces], [t == "1" for t in trims], aligns,
+                                conv_aligns, configs))
   pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
 
   def prepare(cell):
-    variant, impl, dtype, hoist, once, align, calign, s = cell
+    variant, impl, dtype, hoist, once, trim, align, calign, s = cell
     return prepare_one(variant, dtype, s, args, dict(overrides, conv_impl=impl, hoist_scan_grads=hoist,
-                                                     value_once=once, dense_align=align,
-                                                     conv_in_align=calign), pool)
+                                                     value_once=once, trim_last_reward=trim,
+                                                     dense_align=align, conv_in_align=calign), pool)
 
   # groups of --compile-workers rows: traced one after another, compiled together, then timed
   # one by one once every compile of the group has ended (no compile runs during a timing)
@@ -228,23 +234,25 @@ def main(argv=None):
         yield cell, measure_one(q, args)
         q.clear()   # this row's state and batch freed before the next row runs
 
-  for (variant, impl, dtype, hoist, once, align, calign, s), r in timed_rows():
+  for (variant, impl, dtype, hoist, once, trim, align, calign, s), r in timed_rows():
     align = agents_config.resolve_dense_align(align)                 # what it ran at here
     calign = agents_config.resolve_conv_in_align(calign, dtype)
-    r["hoist_scan_grads"], r["value_once"] = hoist, once
+    r["hoist_scan_grads"], r["value_once"], r["trim_last_reward"] = hoist, once, trim
     r["dense_align"], r["conv_in_align"] = align, calign
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
     r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
-    fkey = variant + ("" if once else ":v0")
+    fkey = variant + ("" if once else ":v0") + ("" if trim else ":t0")
     if not args.no_flops and fkey not in flops:
-      flops[fkey] = update_flops(variant, args, dict(overrides, value_once=once))
+      flops[fkey] = update_flops(variant, args, dict(overrides, value_once=once,
+                                                     trim_last_reward=trim))
     r["flops_per_seed_update"] = flops.get(fkey, float("nan"))
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    # :h = hoist_scan_grads, :v0 = value_once off, :aN = dense_align N, :cN = conv_in_align N
+    # :h = hoist_scan_grads, :v0 = value_once off, :t0 = trim_last_reward off, :aN = dense_align N, :cN = conv_in_align N
     label = (variant[:16] + ":" + impl[:12] + (":h" if hoist else "") + ("" if once else ":v0")
+             + ("" if trim else ":t0")
              + (f":a{align}" if align else "")
              + (f":c{calign}" if calign else ""))
     print(f"{label:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "

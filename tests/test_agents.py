@@ -268,6 +268,40 @@ def test_padded_mlps_equal_the_unpadded_ones():
     agents.AgentConfig(conv_in_align=-2)
 
 
+def _behavior_grads(agent, params, start, w):
+  loss = lambda ap, vp: behavior.behavior_loss(agent.nets, agent.config, ap, vp, params["model"],
+                                               start, w, jax.random.PRNGKey(23))
+  return jax.grad(loss, argnums=(0, 1), has_aux=True)(params["actor"], params["value"])
+
+
+def _compare_behavior_paths(fast, ref, seed, differ=()):
+  """fast's and ref's behaviour gradients (actor, value) and metrics on fresh random params and
+  start states, vmapped over 2 seeds: equal to float summation order (the metrics in `differ`
+  aside), both networks' gradients nonzero, and fewer FLOPs compiled for fast."""
+  ts = jax.vmap(fast.init)(jax.random.split(jax.random.PRNGKey(seed), 2))
+  start = rssm.zero_state(fast.config.deter, fast.config.stoch, (2, 6))
+  start = jax.tree.map(lambda x: x + jax.random.normal(jax.random.PRNGKey(seed + 1), x.shape), start)
+  run = {a: jax.vmap(functools.partial(_behavior_grads, a)) for a in (fast, ref)}
+  (g_fast, m_fast), (g_ref, m_ref) = (fast_jit(run[a])(ts.params, start, ts.emp_weight) for a in (fast, ref))
+  for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(g_ref)[0], jax.tree.leaves(g_fast)):
+    err = float(jnp.max(jnp.abs(x - y))) / (float(jnp.max(jnp.abs(x))) + 1e-12)
+    assert err < 1e-5, (jax.tree_util.keystr(path), err)
+  assert m_ref.keys() == m_fast.keys() and set(differ) <= m_ref.keys()
+  for k in m_ref.keys() - set(differ):
+    np.testing.assert_allclose(m_ref[k], m_fast[k], rtol=1e-5, atol=1e-7, err_msg=k)
+  # not vacuous: both networks get gradients, through the value net's input (the actor's) too
+  for g in g_ref:
+    assert min(float(jnp.max(jnp.abs(x))) for x in jax.tree.leaves(g)) > 1e-8
+  # fewer FLOPs once compiled (for value_once XLA drops the half of each pullback that is not
+  # returned; before that, the custom VJP's jaxpr holds both pullbacks whole)
+  def flops(a):
+    cost = jax.jit(run[a]).lower(ts.params, start, ts.emp_weight).compile(_FAST).cost_analysis()
+    return float((cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"])
+  f = {a: flops(a) for a in (fast, ref)}
+  assert f[fast] < f[ref], f
+  return m_fast, m_ref
+
+
 def test_value_once_equals_two_forwards():
   """value_once's fast path (one forward of the value net read two ways, a custom VJP routing each
   gradient: behavior.actor_and_critic_view) against Dreamer's two forwards (value_once=False) on
@@ -276,30 +310,23 @@ def test_value_once_equals_two_forwards():
   fast = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
   ref = agents.make("infopower-nwj", OBS, A, value_once=False, **agents.DEBUG_OVERRIDES)
   assert fast.config.value_once and agents.AgentConfig().value_once   # the default
-  ts = jax.vmap(fast.init)(jax.random.split(jax.random.PRNGKey(21), 2))
-  start = rssm.zero_state(fast.config.deter, fast.config.stoch, (2, 6))
-  start = jax.tree.map(lambda x: x + jax.random.normal(jax.random.PRNGKey(22), x.shape), start)
+  _compare_behavior_paths(fast, ref, 21)
 
-  def grads(a, params, start, w):
-    loss = lambda ap, vp: behavior.behavior_loss(a.nets, a.config, ap, vp, params["model"], start,
-                                                 w, jax.random.PRNGKey(23))
-    return jax.grad(loss, argnums=(0, 1), has_aux=True)(params["actor"], params["value"])
-  run = {a: jax.vmap(functools.partial(grads, a)) for a in (fast, ref)}
-  (g_fast, m_fast), (g_ref, m_ref) = (fast_jit(run[a])(ts.params, start, ts.emp_weight) for a in (fast, ref))
-  for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(g_ref)[0], jax.tree.leaves(g_fast)):
-    err = float(jnp.max(jnp.abs(x - y))) / (float(jnp.max(jnp.abs(x))) + 1e-12)
-    assert err < 1e-5, (jax.tree_util.keystr(path), err)
-  jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7), m_ref, m_fast)
-  # not vacuous: both networks get gradients, through the value net's input (the actor's) too
-  for g in g_ref:
-    assert min(float(jnp.max(jnp.abs(x))) for x in jax.tree.leaves(g)) > 1e-8
-  # fewer FLOPs once compiled (XLA drops the half of each pullback that is not returned; before
-  # that, the custom VJP's jaxpr holds both pullbacks whole)
-  def flops(a):
-    cost = jax.jit(run[a]).lower(ts.params, start, ts.emp_weight).compile(_FAST).cost_analysis()
-    return float((cost[0] if isinstance(cost, (list, tuple)) else cost)["flops"])
-  f = {a: flops(a) for a in (fast, ref)}
-  assert f[fast] < f[ref], f
+
+@pytest.mark.parametrize("variant", ["infopower-nwj", "dreamer"])   # with and without the bonus
+def test_trim_last_reward_equals_untrimmed(variant):
+  """trim_last_reward (the reward head and the empowerment bonus on imagined states 1..H-1, the
+  ones the lambda-returns read) against the heads on all H states (trim_last_reward=False): the
+  same loss and gradients to float summation order on fresh random inputs, fewer FLOPs; only
+  behavior/reward and behavior/empowerment change, now the means over H-1 states."""
+  fast = agents.make(variant, OBS, A, **agents.DEBUG_OVERRIDES)
+  ref = agents.make(variant, OBS, A, trim_last_reward=False, **agents.DEBUG_OVERRIDES)
+  assert fast.config.trim_last_reward and agents.AgentConfig().trim_last_reward   # the default
+  differ = ["behavior/reward"] + ["behavior/empowerment"] * fast.config.empowerment_policy
+  m_fast, m_ref = _compare_behavior_paths(fast, ref, 31, differ=differ)
+  for k in differ:   # the means over H-1 states, not H
+    assert not np.allclose(m_fast[k], m_ref[k], rtol=1e-4), k
+  assert ("behavior/empowerment" in m_fast) == fast.config.empowerment_policy
 
 
 @pytest.mark.parametrize("scale", [0.01, 100.0])   # below and above the clip at 1
@@ -470,7 +497,9 @@ def test_model_gradient_ignores_the_actor_and_policy_bonus_forms():
   start = jax.tree.map(lambda x: x + 0.1 * jax.random.normal(jax.random.PRNGKey(4), x.shape), start)
   mets = {}
   for ent in (False, True):
-    a = agents.make("infopower-nwj", OBS, A, policy_entropy=ent, **agents.DEBUG_OVERRIDES)
+    # untrimmed: the bonus then averages over the same H actions as behavior/entropy
+    a = agents.make("infopower-nwj", OBS, A, policy_entropy=ent, trim_last_reward=False,
+                    **agents.DEBUG_OVERRIDES)
     assert a.config.policy_entropy == ent
     _, mets[ent] = behavior.behavior_loss(a.nets, a.config, ts.params["actor"], ts.params["value"],
                                           ts.params["model"], start, ts.emp_weight,

@@ -124,16 +124,20 @@ def test_a_run_from_before_a_changed_agent_default_resumes_with_the_defaults_it_
   assert config.TrainConfig.from_saved(old) == resumed
   assert center(_parse(["--logdir", str(run), "--resume", "--agent", "empowerment_center=true"]))
   fresh = config.load("debug")
-  assert fresh.agent_defaults == 3 and center(fresh) is True
+  assert fresh.agent_defaults == 4 and center(fresh) is True
   assert center(config.load("debug", variant="dreamer")) is False       # no policy bonus
   # value_once (fiftieth session; revision 3): revisions 1 and 2 resume with Dreamer's two forwards
   once = lambda cfg: agents_config.load(cfg.variant, cfg.agent_overrides()).value_once
   assert once(resumed) is False and once(config.load("debug", agent_defaults=2)) is False
   assert once(fresh) is True
-  with pytest.raises(checkpoint.CheckpointError, match="agent_defaults: checkpoint 1 vs now 3"):
+  # trim_last_reward (fifty-first session; revision 4): revisions 1 to 3 resume untrimmed
+  trim = lambda cfg: agents_config.load(cfg.variant, cfg.agent_overrides()).trim_last_reward
+  assert [trim(config.load("debug", agent_defaults=r)) for r in (1, 2, 3, 4)] == [False] * 3 + [True]
+  assert trim(resumed) is False and trim(fresh) is True
+  with pytest.raises(checkpoint.CheckpointError, match="agent_defaults: checkpoint 1 vs now 4"):
     checkpoint.check_config({"config": old, "capacity": 7}, fresh, "ck", 7)
   with pytest.raises(ValueError, match="config.agent_defaults must be one of"):
-    config.load("debug", agent_defaults=4)
+    config.load("debug", agent_defaults=5)
 
 
 def test_fast_compile_flags_default_to_the_debug_preset_and_keep_an_explicit_level():

@@ -120,15 +120,18 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
                                            cfg.scan_unroll, actor_params, cfg.hoist_scan_grads)
   feat = rssm.feature(states)                                                  # [H + 1, N, D]
   N = feat.shape[1]
-  reward = nets.reward.apply(model_params["reward"], feat[1:])[..., 0]         # [H, N]
+  # The returns read the reward of states 1..H-1 (V(z_H) bootstraps): `trim_last_reward` computes
+  # the reward head and the bonus there alone (R = H - 1 rows), else on all H (the reference).
+  R = H - 1 if cfg.trim_last_reward else H
+  reward = nets.reward.apply(model_params["reward"], feat[1:R + 1])[..., 0]    # [R, N]
   metrics = {"behavior/reward": jnp.mean(reward)}
   if cfg.empowerment_policy:
     x = empowerment.inverse_input(cfg.inverse_features, states)
-    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], x[1:], x[:-1],
-                                         actions)
+    log_q = empowerment.inverse_log_prob(nets.inverse, model_params["inverse"], x[1:R + 1],
+                                         x[:R], actions[:R])
     if cfg.empowerment_center:   # a constant: the bonus <= 0, no action's gradient changes
       log_q = log_q - empowerment.log_normalizer(nets.actor.action_size, cfg.inverse_std)
-    bonus = (empowerment.bound(log_q, log_pi) if cfg.policy_entropy else log_q)  # [H, N]
+    bonus = (empowerment.bound(log_q, log_pi[:R]) if cfg.policy_entropy else log_q)  # [R, N]
     reward = reward + emp_weight * bonus
     metrics["behavior/empowerment"] = jnp.mean(bonus)
   if cfg.value_once:   # one forward of V on z_1..z_H for the returns and the value regression
@@ -137,10 +140,10 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   else:
     value = nets.value.apply(jax.lax.stop_gradient(value_params), feat[1:])[..., 0]  # [H, N]
     value_pred = nets.value.apply(value_params, jax.lax.stop_gradient(feat[1:-1]))[..., 0]
-  assert reward.shape == value.shape == (H, N), (reward.shape, value.shape, (H, N))
+  assert reward.shape == (R, N) and value.shape == (H, N), (reward.shape, value.shape, (R, H, N))
   # Dreamer: returns for states 1..H-1, bootstrapped with V(z_H).
   with jax.named_scope("returns"):
-    returns = lambda_return(reward[:-1], value[:-1], value[-1], cfg.discount, cfg.lambda_)
+    returns = lambda_return(reward[:H - 1], value[:-1], value[-1], cfg.discount, cfg.lambda_)
   weight = cfg.discount ** jnp.arange(H - 1, dtype=jnp.float32)[:, None]      # [H-1, 1]
   actor_loss = -jnp.mean(weight * returns)
   value_loss = jnp.mean(weight * 0.5 * (value_pred - jax.lax.stop_gradient(returns)) ** 2)

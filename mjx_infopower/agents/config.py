@@ -193,6 +193,12 @@ class AgentConfig:
                                   # each gradient (behavior.actor_and_critic_view); False: two
                                   # forwards, Dreamer's form and the reference. Speed only: the
                                   # same values, gradients to float summation order
+  trim_last_reward: bool = True   # the imagined reward and empowerment bonus computed on states
+                                  # 1..H-1 only, the ones the lambda-returns read (V(z_H)
+                                  # bootstraps); False: on 1..H too, Dreamer's form and the
+                                  # reference. The same loss and gradients to float summation
+                                  # order; behavior/reward and behavior/empowerment then average
+                                  # over H-1 states, not H
   dense_align: int = AUTO         # > 1: the MLPs (heads, actor, value) compute at widths rounded
                                   # up to a multiple of this (zero-padded: the same parameters
                                   # and values, to float summation order; networks.PaddedDense).

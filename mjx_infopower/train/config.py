@@ -27,11 +27,14 @@ DISTRACTORS = ("natural", "procedural", "agent", "shifted-agent", "none")
 # `agent_defaults` revision (TrainConfig.agent_overrides); the newest revision pins nothing.
 AGENT_DEFAULTS: dict[int, dict[str, Any]] = {
     # thirty-fifth session: centred by default (README "Decisions")
-    1: {"empowerment_center": False, "value_once": False},
+    1: {"empowerment_center": False, "value_once": False, "trim_last_reward": False},
     # fiftieth session: the value net's forward once (agents.behavior.actor_and_critic_view; the
     # same values, gradients to float summation order, so a run resumes bit for bit only as it ran)
-    2: {"value_once": False},
-    3: {},
+    2: {"value_once": False, "trim_last_reward": False},
+    # fifty-first session: the imagined reward and bonus on states 1..H-1 alone (the same loss to
+    # float summation order; behavior/reward and behavior/empowerment average over H-1 states)
+    3: {"trim_last_reward": False},
+    4: {},
 }
 
 
@@ -58,10 +61,10 @@ class TrainConfig:
   image_size: int = _f(64, "observation height = width in pixels")
   action_repeat: int = _f(2, "physics-control steps per agent step")
   agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
-  agent_defaults: int = _f(3, "revision of the agent variants' defaults the agent is resolved with: "
-                           "3 = now; 2 = before value_once became the default; 1 = before "
-                           "empowerment_center did too (a config.json without this field is 1, so "
-                           "older runs resume as they ran)")
+  agent_defaults: int = _f(4, "revision of the agent variants' defaults the agent is resolved with: "
+                           "4 = now; 3 = before trim_last_reward became the default; 2 = before "
+                           "value_once did too; 1 = before empowerment_center did too (a "
+                           "config.json without this field is 1, so older runs resume as they ran)")
 
   # Seeds and per-seed hyperparameters.
   seeds: int = _f(1, "number of seeds, vmapped in one program (and sharded over devices)")
