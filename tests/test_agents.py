@@ -384,6 +384,8 @@ def test_bad_inputs_raise_clear_errors():
     agents.AgentConfig(obs_bound="mine")
   with pytest.raises(ValueError, match="nwj_shift must be finite"):
     agents.AgentConfig(nwj_shift=float("nan"))
+  with pytest.raises(ValueError, match=r"horizon must be >= 2 \(the returns"):
+    agents.AgentConfig(horizon=1)   # no state would have a return: a NaN actor loss
 
 
 def test_options_a_variant_ignores_warn():

@@ -271,6 +271,9 @@ class AgentConfig:
                  "scan_unroll"):
       if getattr(self, name) < 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+    if self.horizon < 2:   # the lambda-returns cover imagined states 1..H-1, V(z_H) bootstraps
+      raise ValueError(f"horizon must be >= 2 (the returns cover imagined states 1..H-1), "
+                       f"got {self.horizon}")
     if self.dense_align < AUTO:
       raise ValueError(f"dense_align must be >= 0 (0 = off) or {AUTO} (auto), got {self.dense_align}")
     if self.conv_in_align < AUTO:
