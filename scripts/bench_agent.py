@@ -209,7 +209,7 @@ def main(argv=None):
           "host": platform.processor() or platform.machine(), "args": vars(args),
           "xla_flags": os.environ.get("XLA_FLAGS", "")}
   rows = []
-  flops = {}   # variant[:v0][:t0] -> FLOPs per seed-update (the same for every conv form and dtype)
+  flops = {}   # variant + the row's options (its label's suffixes) -> FLOPs per seed-update
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = list(itertools.product(args.variants.split(","), args.conv_impl.split(","),
                                 args.dtypes.split(","), [h == "1" for h in hoists],
@@ -242,19 +242,20 @@ def main(argv=None):
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
     r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
-    fkey = variant + ("" if once else ":v0") + ("" if trim else ":t0")
+    # :h = hoist_scan_grads, :v0 = value_once off, :t0 = trim_last_reward off, :aN = dense_align
+    # N, :cN = conv_in_align N (as resolved here)
+    options = ((":h" if hoist else "") + ("" if once else ":v0") + ("" if trim else ":t0")
+               + (f":a{align}" if align else "") + (f":c{calign}" if calign else ""))
+    fkey = variant + options   # the count is the row's own options', whatever its conv form or dtype
     if not args.no_flops and fkey not in flops:
-      flops[fkey] = update_flops(variant, args, dict(overrides, value_once=once,
-                                                     trim_last_reward=trim))
+      flops[fkey] = update_flops(variant, args, dict(
+          overrides, hoist_scan_grads=hoist, value_once=once, trim_last_reward=trim,
+          dense_align=align, conv_in_align=calign))
     r["flops_per_seed_update"] = flops.get(fkey, float("nan"))
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)
     tag = f"{r['seeds']}{'' if r['vmapped'] else '*'}"
-    # :h = hoist_scan_grads, :v0 = value_once off, :t0 = trim_last_reward off, :aN = dense_align N, :cN = conv_in_align N
-    label = (variant[:16] + ":" + impl[:12] + (":h" if hoist else "") + ("" if once else ":v0")
-             + ("" if trim else ":t0")
-             + (f":a{align}" if align else "")
-             + (f":c{calign}" if calign else ""))
+    label = variant[:16] + ":" + impl[:12] + options
     print(f"{label:32s} {dtype:9s} {tag:>6s} {r['updates_per_s']:9.2f} "
           f"{r['seed_updates_per_s']:11.2f} {r['ms_per_update']:8.1f} {r['compile_s']:9.1f} "
           f"{r['tflops_per_s']:8.2f}", flush=True)
