@@ -9,7 +9,8 @@
 # one seed with --eval-in-stream; 14 = 11's 8 seeds with --eval-in-stream; 15 = that run as a user
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
 # 8-seed update; 17 = issue 2's cheetah and walker rows after 7 (7 and 17 done, in 19); 18 = 13 and 14 with 62 envs x 8
-# ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable) with
+# ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable; 20 =
+# trim_last_reward off and on at 1 and 8 seeds) with
 # carry [".whl", ".gpu_extra"] (size: scripts/carry_size.sh; .whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -322,6 +323,16 @@ case "${1:-1}" in
     --out "$OUT/agent_variants_f32_s8.json"
   step v_f32_16 300 $A --variants $V --dtypes float32 --seeds 16 --no-single --iters 5 \
     --out "$OUT/agent_variants_f32_s16.json"
+  ;;
+20)
+  # trim_last_reward (fifty-first session, the default since): the imagined reward head and
+  # bonus on states 1..H-1 only. Counted on the CPU (bf16, the GPU's widths): 572.2 -> 565.2 GFLOP
+  # per seed (-1.23%). Prediction (H100, bf16, unroll 15, hoist, value_once): 8 seeds 49.3 ->
+  # ~48.7 ms (-0.6 ms; the 90-min 8-seed figure needs <= 48.5 inside the program), one seed
+  # -0.05-0.15 ms (launch-bound: the heads' last row adds no launches, so maybe nothing). ~150 s.
+  A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --unroll 15 --hoist 1 --trim 0,1 --no-flops --compile-workers 2"
+  timeout 200 $A --seeds 8 --no-single --iters 20 --out "$OUT/agent_trim_s8.json"
+  timeout 150 $A --seeds 0 --iters 50 --out "$OUT/agent_trim_single.json"
   ;;
 19)
   # Done (H200, forty-ninth session, three calls of 580 + 420 + 290 s: every step finished, the
