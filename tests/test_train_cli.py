@@ -108,8 +108,8 @@ def test_a_run_from_before_a_changed_agent_default_resumes_with_the_defaults_it_
   """empowerment_center became the variants' default in the thirty-fifth session; a config.json
   (or checkpoint) written before has no `agent_defaults`, reads as revision 1 and so resumes
   uncentred, while a new run is centred (and revisions 1 and 2 run without value_once, the
-  fiftieth session's default). A checkpoint of revision 1 against a revision-2 config
-  is refused naming the field."""
+  fiftieth session's default, 1 to 3 without trim_last_reward, the fifty-first's). A checkpoint
+  of revision 1 against a config of the newest revision is refused naming the field."""
   from mjx_infopower.agents import config as agents_config
   from mjx_infopower.train import checkpoint
   def center(cfg):

@@ -23,20 +23,21 @@ PER_SEED_KEYS = ("empowerment_weight", "c0", "level")
 DISTRACTORS = ("natural", "procedural", "agent", "shifted-agent", "none")
 
 
-# AgentConfig fields whose variant defaults changed, pinned to their old values by a run's
-# `agent_defaults` revision (TrainConfig.agent_overrides); the newest revision pins nothing.
-AGENT_DEFAULTS: dict[int, dict[str, Any]] = {
-    # thirty-fifth session: centred by default (README "Decisions")
-    1: {"empowerment_center": False, "value_once": False, "trim_last_reward": False},
+# The AgentConfig fields whose variants' defaults changed at each revision of them, with the
+# values they had before; a run's `agent_defaults` revision pins every change made after it
+# (TrainConfig.agent_overrides), so the newest revision pins nothing.
+_DEFAULTS_CHANGED: dict[int, dict[str, Any]] = {
+    2: {"empowerment_center": False},   # thirty-fifth session: centred (README "Decisions")
     # fiftieth session: the value net's forward once (agents.behavior.actor_and_critic_view; the
     # same values, gradients to float summation order, so a run resumes bit for bit only as it ran)
-    2: {"value_once": False, "trim_last_reward": False},
+    3: {"value_once": False},
     # fifty-first session: the imagined reward and bonus on states 1..H-1 alone (the same loss to
     # float summation order; behavior/reward and behavior/empowerment average over H-1 states)
-    3: {"trim_last_reward": False},
-    4: {},
+    4: {"trim_last_reward": False},
 }
-
+AGENT_DEFAULTS: dict[int, dict[str, Any]] = {
+    rev: {k: v for later, old in _DEFAULTS_CHANGED.items() if later > rev for k, v in old.items()}
+    for rev in range(1, max(_DEFAULTS_CHANGED) + 1)}
 
 def _f(default, help_text, **kw):
   """A dataclass field carrying its CLI help text (the CLI is generated from these)."""
@@ -61,7 +62,7 @@ class TrainConfig:
   image_size: int = _f(64, "observation height = width in pixels")
   action_repeat: int = _f(2, "physics-control steps per agent step")
   agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
-  agent_defaults: int = _f(4, "revision of the agent variants' defaults the agent is resolved with: "
+  agent_defaults: int = _f(max(AGENT_DEFAULTS), "revision of the agent variants' defaults the agent is resolved with: "
                            "4 = now; 3 = before trim_last_reward became the default; 2 = before "
                            "value_once did too; 1 = before empowerment_center did too (a "
                            "config.json without this field is 1, so older runs resume as they ran)")
