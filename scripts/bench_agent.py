@@ -174,15 +174,14 @@ def main(argv=None):
   if args.compile_workers < 1:
     p.error(f"--compile-workers must be >= 1, got {args.compile_workers}")
   outputs.check_new(p, args, args.out)
-  hoists = args.hoist.split(",")
-  if any(h not in ("0", "1") for h in hoists):
-    p.error(f"--hoist takes comma-separated 0 / 1, got {args.hoist!r}")
-  onces = args.value_once.split(",")
-  if any(v not in ("0", "1") for v in onces):
-    p.error(f"--value-once takes comma-separated 0 / 1, got {args.value_once!r}")
-  trims = args.trim.split(",")
-  if any(v not in ("0", "1") for v in trims):
-    p.error(f"--trim takes comma-separated 0 / 1, got {args.trim!r}")
+  def switches(flag, text):   # "0,1" -> [False, True]
+    values = text.split(",")
+    if any(v not in ("0", "1") for v in values):
+      p.error(f"{flag} takes comma-separated 0 / 1, got {text!r}")
+    return [v == "1" for v in values]
+  hoists = switches("--hoist", args.hoist)
+  onces = switches("--value-once", args.value_once)
+  trims = switches("--trim", args.trim)
   def alignments(flag, text):   # "auto" -> AgentConfig's AUTO, else integers >= 0
     try:
       values = [agents_config.AUTO if a.strip() == "auto" else int(a) for a in text.split(",")]
@@ -212,8 +211,7 @@ def main(argv=None):
   flops = {}   # variant + the row's options (its label's suffixes) -> FLOPs per seed-update
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = list(itertools.product(args.variants.split(","), args.conv_impl.split(","),
-                                args.dtypes.split(","), [h == "1" for h in hoists],
-                                [v == "1" for v in onces], [t == "1" for t in trims], aligns,
+                                args.dtypes.split(","), hoists, onces, trims, aligns,
                                 conv_aligns, configs))
   pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
 
