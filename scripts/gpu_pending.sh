@@ -220,6 +220,10 @@ case "${1:-1}" in
     --set eval_in_stream=true
   ;;
 14)
+  # Done (H200, fifty-second session, every phase timed; BENCHMARKS.md "Fifty-second session"
+  # under "Training program"): updates 4.463 s + collection 0.449 s per iteration, 102
+  # evaluations x 0.015 s, one 6.70 s drain = 82.3 min per 1M for the 8 seeds (prediction ~86:
+  # value_once and the trim made the updates faster than counted).
   # Measured (H200, forty-ninth session, 372 s limit): updates 4.720 s + collection 0.478 s =
   # 86.9 min per 1M without the evaluations' start/finish/drain, whose three programs were still
   # compiling at the limit. Prediction with --compile-ahead (H200 or H100): the eval programs'
@@ -252,6 +256,8 @@ case "${1:-1}" in
   cp /tmp/s8_frac90/metrics.jsonl "$OUT/train_cli_s8_metrics.jsonl" 2>/dev/null
   ;;
 16)
+  # Done (H200, fifty-second session): default 43.36 ms, +WHILE,+CONDITIONAL 43.36, Triton GEMMs
+  # off 43.86, cuBLASLt 43.38: no flag helps; the default stays.
   # XLA:GPU's own flags on the 8-seed bf16 update (issue 4's 8-seed target: 97.0 min per 1M on an
   # H100, 52.7 ms per 8-seed update inside the program; 90 min needs <= 48.5 ms). No session has
   # tried XLA flags but command buffers off (for traces). One process per flag set (XLA_FLAGS is
@@ -297,8 +303,11 @@ case "${1:-1}" in
   # Issue 3 item 7's table, the rows still owed. Measured (H100, fiftieth session; BENCHMARKS.md,
   # "Fiftieth session" under "Agent"): every variant in bf16 (unroll 15 + hoist + value_once + the
   # GPU's alignments) at one seed without vmap and at 8 seeds; infopower-nwj at 4 and 16 seeds.
-  # Owed: bf16 at 1 (vmapped), 4 and 16 seeds for the six other variants and at 1 vmapped for
-  # nwj; float32 (the same settings otherwise) at one seed, 1, 4, 8 and 16 for all seven. Run as
+  # H200, fifty-second session (+ trim_last_reward): bf16 at 1 vmapped for all seven, at 4 seeds
+  # for the six others, at 16 seeds for infopower-nce, -nopolicy, dreamer and c-dreamer (the step
+  # was cut there by the device time; its rows are in docs/results/h200_s52_agent_variants_*).
+  # Owed: bf16 at 16 seeds for nongenerative-dreamer and inverse-only; float32 (the same settings
+  # otherwise) at one seed, 1, 4, 8 and 16 for all seven. Run as
   # `DEADLINE=$(($(date +%s) + 580)) bash scripts/gpu_pending.sh 12` on a warm machine, again in
   # the next call: finished steps are skipped (part 19's pattern). ~25-55 s of compile a row, 4 at
   # once (--compile-workers 4, ~2x overlap on the 16-core host).
@@ -307,14 +316,9 @@ case "${1:-1}" in
   # refuses or falls to ~80 seed-updates/s); float32 0.55-0.7x of bf16 (thirty-ninth session, H200:
   # one seed 61.3 against 116.3, 8 seeds 103.5 against 171.9).
   V=infopower-nwj,infopower-nce,infopower-nwj-nopolicy,dreamer,c-dreamer,nongenerative-dreamer,inverse-only
-  V6=infopower-nce,infopower-nwj-nopolicy,dreamer,c-dreamer,nongenerative-dreamer,inverse-only
   A="python3 scripts/bench_agent.py --unroll 15 --hoist 1 --no-flops --compile-workers 4"
-  step v_bf16_1 240 $A --variants $V --dtypes bfloat16 --seeds 1 --no-single --iters 30 \
-    --out "$OUT/agent_variants_bf16_v1.json"
-  step v_bf16_4 260 $A --variants $V6 --dtypes bfloat16 --seeds 4 --no-single --iters 10 \
-    --out "$OUT/agent_variants_bf16_s4.json"
-  step v_bf16_16 300 $A --variants $V6 --dtypes bfloat16 --seeds 16 --no-single --iters 10 \
-    --out "$OUT/agent_variants_bf16_s16.json"
+  step v_bf16_16b 200 $A --variants nongenerative-dreamer,inverse-only --dtypes bfloat16 --seeds 16 \
+    --no-single --iters 10 --out "$OUT/agent_variants_bf16_s16b.json"
   step v_f32_single 260 $A --variants $V --dtypes float32 --seeds 0 --iters 30 \
     --out "$OUT/agent_variants_f32_single.json"
   step v_f32_1_4 300 $A --variants $V --dtypes float32 --seeds 1,4 --no-single --iters 10 \
@@ -325,6 +329,8 @@ case "${1:-1}" in
     --out "$OUT/agent_variants_f32_s16.json"
   ;;
 20)
+  # Done (H200, fifty-second session): 8 seeds 43.69 -> 43.29 ms (-0.9%), one seed 8.322 ->
+  # 8.311 ms (noise).
   # trim_last_reward (fifty-first session, the default since): the imagined reward head and
   # bonus on states 1..H-1 only. Counted on the CPU (bf16, the GPU's widths): 572.2 -> 565.2 GFLOP
   # per seed (-1.23%). Prediction (H100, bf16, unroll 15, hoist, value_once): 8 seeds 49.3 ->
