@@ -10,7 +10,8 @@
 # starts it, `mjx-infopower train`, its memory checks and iteration times; 16 = XLA:GPU flags on the
 # 8-seed update; 17 = issue 2's cheetah and walker rows after 7 (7 and 17 done, in 19); 18 = 13 and 14 with 62 envs x 8
 # ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable; 20 =
-# trim_last_reward off and on at 1 and 8 seeds) with
+# trim_last_reward off and on at 1 and 8 seeds; 21 = the 8-seed bf16 update's parts and trace as it is
+# now) with
 # carry [".whl", ".gpu_extra"] (size: scripts/carry_size.sh; .whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -339,6 +340,22 @@ case "${1:-1}" in
   A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --unroll 15 --hoist 1 --trim 0,1 --no-flops --compile-workers 2"
   timeout 200 $A --seeds 8 --no-single --iters 20 --out "$OUT/agent_trim_s8.json"
   timeout 150 $A --seeds 0 --iters 50 --out "$OUT/agent_trim_single.json"
+  ;;
+21)
+  # Where the 8-seed bf16 update's 43.3 ms go now (H200, fifty-second session: unroll 15, hoist,
+  # the GPU's alignments, value_once, trim; XLA flags do not move it, part 16). The last 8-seed
+  # trace is the thirty-sixth session's (H100, 67.8 ms: encoder 19.1, behavior 16.3, imagine
+  # 15.3, observe 6.3) from before unroll 15, the hoist, the alignments, value_once and the trim.
+  # First the parts timed alone (defaults: command buffers on), then the update traced with
+  # command buffers off so each kernel keeps its scope (launch-bound parts read longer).
+  # Prediction (H200): update ~43 ms with defaults, ~46-50 traced; encoder (forward + both
+  # gradients) 12-15 ms, the largest region; imagine + behavior 13-17 together; observe 4-6;
+  # the optimizer 1-2. ~200 s with the compiles.
+  P="python3 scripts/profile_agent.py --dtypes bfloat16 --seeds 8 --conv-impl auto --iters 10 \
+    --set scan_unroll=15 --set hoist_scan_grads=true"
+  timeout 200 $P --parts encoder,model,behavior,update --out "$OUT/prof_s8_bf16_s52.json"
+  XLA_FLAGS="$(echo ${XLA_FLAGS:-} --xla_gpu_enable_command_buffer=)" timeout 200 \
+    $P --parts update --trace --trace-iters 3 --out "$OUT/prof_s8_bf16_s52_trace.json"
   ;;
 19)
   # Done (H200, forty-ninth session, three calls of 580 + 420 + 290 s: every step finished, the
