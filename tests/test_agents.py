@@ -268,6 +268,51 @@ def test_padded_mlps_equal_the_unpadded_ones():
     agents.AgentConfig(conv_in_align=-2)
 
 
+def _batched_dots(jaxpr):
+  """dot_general equations with batch dimensions, recursively (weight_grad's row blocks)."""
+  n = 0
+  for eqn in jaxpr.eqns:
+    if eqn.primitive.name == "dot_general" and eqn.params["dimension_numbers"][1][0]:
+      n += 1
+    for p in eqn.params.values():
+      for sub in (p if isinstance(p, (list, tuple)) else [p]):
+        if isinstance(sub, (jax.extend.core.ClosedJaxpr, jax.extend.core.Jaxpr)):
+          n += _batched_dots(getattr(sub, "jaxpr", sub))
+  return n
+
+
+def test_weight_grad_row_blocks_equal_one_gemm():
+  """dw_chunks' fast path (networks.weight_grad: X^T G as row blocks' batched GEMM, summed)
+  against one GEMM on fresh random inputs, also under vmap; the block count is the largest
+  divisor of the rows <= chunks (worked by hand); an MLP with dw_chunks has the same outputs and
+  gradients as without, in f32 and bf16, and its backward holds the batched GEMMs."""
+  assert [networks.row_blocks(r, c) for r, c in
+          ((35000, 16), (60, 7), (60, 8), (7, 4), (12, 5), (3, 64), (1, 4))] == [14, 6, 6, 1, 4, 3, 1]
+  kx, kg = jax.random.split(jax.random.PRNGKey(31))
+  x, g = jax.random.normal(kx, (3, 5, 12, 9)), jax.random.normal(kg, (3, 5, 12, 11))   # 60 rows
+  want = jnp.einsum("smi,smj->sij", x.reshape(3, 60, 9), g.reshape(3, 60, 11),
+                    precision="highest")
+  for c in (1, 3, 4, 7, 64):
+    got = jax.jit(jax.vmap(lambda a, b: networks.weight_grad(a, b, c)))(x, g)
+    assert got.shape == (3, 9, 11) and got.dtype == jnp.float32
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5, err_msg=str(c))
+  xin = jax.random.normal(jax.random.PRNGKey(32), (5, 8, 23))   # 40 rows: 4 blocks of 10
+  for dtype, tol in ((jnp.float32, 1e-5), (jnp.bfloat16, 2e-2)):
+    one, split = (networks.MLP(5, units=30, layers=3, dtype=dtype, align=16, dw_chunks=c)
+                  for c in (1, 4))
+    params = one.init(jax.random.PRNGKey(33), xin)
+    grad = lambda m: jax.grad(lambda p, v: jnp.sum(jnp.sin(m.apply(p, v))), argnums=(0, 1))
+    ref, got = (fast_jit(grad(m))(params, xin) for m in (one, split))
+    for a, b in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
+      assert a.shape == b.shape and a.dtype == b.dtype
+      assert float(jnp.max(jnp.abs(a - b))) <= tol * (float(jnp.max(jnp.abs(a))) + 1e-6), dtype
+    np.testing.assert_array_equal(one.apply(params, xin), split.apply(params, xin))
+    dots = {m: _batched_dots(jax.make_jaxpr(grad(m))(params, xin).jaxpr) for m in (one, split)}
+    assert dots[one] == 0 and dots[split] == 4, dots   # one per layer's kernel gradient
+  with pytest.raises(ValueError, match="dw_chunks must be >= 1"):
+    agents.AgentConfig(dw_chunks=0)
+
+
 def _behavior_grads(agent, params, start, w):
   loss = lambda ap, vp: behavior.behavior_loss(agent.nets, agent.config, ap, vp, params["model"],
                                                start, w, jax.random.PRNGKey(23))
@@ -632,6 +677,8 @@ def test_hoisted_scan_grads_equal_the_per_step_ones():
   plain = agents.make("infopower-nwj", OBS, A, **agents.DEBUG_OVERRIDES)
   hoisted = agents.make("infopower-nwj", OBS, A, hoist_scan_grads=True, dense_align=16,
                         **agents.DEBUG_OVERRIDES)
+  chunked = agents.make("infopower-nwj", OBS, A, hoist_scan_grads=True, dense_align=16,
+                        dw_chunks=4, **agents.DEBUG_OVERRIDES)   # + dW as row blocks (both sites)
   ts = plain.init(jax.random.PRNGKey(11))
   batch = make_batch(seed=12)
   start = rssm.zero_state(plain.config.deter, plain.config.stoch, (6,))
@@ -653,7 +700,11 @@ def test_hoisted_scan_grads_equal_the_per_step_ones():
   dots = {a: _dots_in_scans(jax.make_jaxpr(lambda p: grads(a, p))(ts.params).jaxpr)
           for a in (plain, hoisted)}
   assert dots[hoisted] < dots[plain], dots
-  for (g_ref, m_ref), (g_got, m_got) in zip(ref, got):
+  # dw_chunks: the hoisted dWs after the scans and the heads' (outside them) as batched GEMMs
+  batched = {a: _batched_dots(jax.make_jaxpr(lambda p: grads(a, p))(ts.params).jaxpr)
+             for a in (hoisted, chunked)}
+  assert batched[hoisted] == 0 and batched[chunked] > 0, batched
+  for (g_ref, m_ref), (g_got, m_got) in zip(ref + ref, got + fast_jit(lambda p: grads(chunked, p))(ts.params)):
     for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(g_ref)[0], jax.tree.leaves(g_got)):
       err = float(jnp.max(jnp.abs(x - y))) / (float(jnp.max(jnp.abs(x))) + 1e-12)
       assert err < 1e-4, (jax.tree_util.keystr(path), err)

@@ -117,7 +117,8 @@ def behavior_loss(nets, cfg: config_lib.AgentConfig, actor_params, value_params,
   with jax.named_scope("imagine"):
     states, actions, log_pi = rssm.imagine(nets.rssm, model_params["rssm"], start,
                                            make_policy(nets), H, nets.actor.action_size, rng,
-                                           cfg.scan_unroll, actor_params, cfg.hoist_scan_grads)
+                                           cfg.scan_unroll, actor_params, cfg.hoist_scan_grads,
+                                           cfg.dw_chunks)
   feat = rssm.feature(states)                                                  # [H + 1, N, D]
   N = feat.shape[1]
   # The returns read the reward of states 1..H-1 (V(z_H) bootstraps): `trim_last_reward` computes

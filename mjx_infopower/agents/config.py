@@ -206,6 +206,13 @@ class AgentConfig:
                                   # ~4x slower per FLOP than 320 on an H200 (bench_matmul.py).
                                   # hoist_scan_grads hoists these padded layers too. AUTO
                                   # (-1): resolve_dense_align (64 on a GPU, 0 = off elsewhere)
+  dw_chunks: int = 1              # > 1: each weight gradient X^T G of the padded MLP layers
+                                  # (dense_align > 1) and of the hoisted scan gradients computed
+                                  # as the sum of up to this many row blocks' products (one
+                                  # batched GEMM, then a sum; networks.weight_grad): split-K by
+                                  # hand for the ~10^4-10^5-row reductions into 300-320-square
+                                  # outputs (bench_matmul.py --dw-chunks). Speed only: the same
+                                  # values to float summation order. 1 = one GEMM each
   conv_in_align: int = AUTO       # > 1: the seedloop encoder's convs take their input channels
                                   # zero-padded to a multiple of this (the first layer's 3 -> 8
                                   # at 8: cuDNN's bf16 tensor-core kernels; the same params and
@@ -268,7 +275,7 @@ class AgentConfig:
       warnings.warn("empowerment_center has no effect without empowerment_policy: no bonus "
                     "enters the imagined reward", stacklevel=3)
     for name in ("deter", "stoch", "rssm_hidden", "units", "layers", "critic_dim", "horizon",
-                 "scan_unroll"):
+                 "scan_unroll", "dw_chunks"):
       if getattr(self, name) < 1:
         raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
     if self.horizon < 2:   # the lambda-returns cover imagined states 1..H-1, V(z_H) bootstraps

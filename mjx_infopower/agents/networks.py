@@ -7,9 +7,11 @@ layers of 300 with ELU for every other model, and the bilinear critic z_hat^T W 
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 from mjx_infopower.agents import conv
@@ -37,6 +39,47 @@ def encoder_output_size(image_hw: Sequence[int], channels: Sequence[int], kernel
   return h * w * channels[-1]
 
 
+def row_blocks(rows: int, chunks: int) -> int:
+  """How many row blocks `weight_grad` splits `rows` into: the largest divisor of `rows` that is
+  <= `chunks` (so the blocks are a reshape, no padding copy); 1 = no split."""
+  return max((p for p in range(1, max(min(chunks, rows), 1) + 1) if rows % p == 0), default=1)
+
+
+def weight_grad(x, g, chunks: int = 1):
+  """A dense layer's weight gradient X^T G in float32, x [..., I] and g [..., J] with every leading
+  index a row. chunks <= 1: one GEMM. chunks > 1: the rows cut into P = row_blocks(rows, chunks)
+  blocks, their P products as one batched GEMM, then summed: split-K written out. For GEMMs whose
+  I x J output (300-320 square here) gives the GPU few output tiles over a reduction of ~10^4-10^5
+  rows (scripts/bench_matmul.py --dw-chunks). The same value to float summation order."""
+  x2 = x.reshape(-1, x.shape[-1])
+  g2 = g.reshape(-1, g.shape[-1]).astype(x2.dtype)
+  p = row_blocks(x2.shape[0], chunks)
+  if p <= 1:
+    return jnp.dot(x2.T, g2, preferred_element_type=jnp.float32)
+  xs, gs = x2.reshape(p, -1, x2.shape[-1]), g2.reshape(p, -1, g2.shape[-1])
+  # 'pmi,pmj->pij' then a sum, not 'pmi,pmj->ij' (that is the one GEMM again)
+  return jnp.einsum("pmi,pmj->pij", xs, gs, preferred_element_type=jnp.float32).sum(0)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def matmul(x, kernel, dw_chunks: int = 1):
+  """x @ kernel whose kernel gradient is `weight_grad(x, g, dw_chunks)`; the input gradient and
+  the value are the plain matmul's."""
+  return x @ kernel
+
+
+def _matmul_fwd(x, kernel, dw_chunks):
+  return x @ kernel, (x, kernel)
+
+
+def _matmul_bwd(dw_chunks, res, g):
+  x, kernel = res
+  return (g @ kernel.T).astype(x.dtype), weight_grad(x, g, dw_chunks).astype(kernel.dtype)
+
+
+matmul.defvjp(_matmul_fwd, _matmul_bwd)
+
+
 class PaddedDense(nn.Module):
   """nn.Dense's parameters (same names, shapes and init), computed at padded widths.
 
@@ -51,6 +94,7 @@ class PaddedDense(nn.Module):
   in_features: int
   align: int
   dtype: Dtype = jnp.float32
+  dw_chunks: int = 1   # > 1: the kernel's gradient as `weight_grad`'s split (AgentConfig.dw_chunks)
 
   @nn.compact
   def __call__(self, x):
@@ -60,7 +104,9 @@ class PaddedDense(nn.Module):
     out_p = conv.round_up(self.features, self.align)
     kernel = jnp.pad(kernel, ((0, x.shape[-1] - self.in_features), (0, out_p - self.features)))
     bias = jnp.pad(bias, (0, out_p - self.features))
-    return x.astype(self.dtype) @ kernel.astype(self.dtype) + bias.astype(self.dtype)
+    x, kernel = x.astype(self.dtype), kernel.astype(self.dtype)
+    y = matmul(x, kernel, self.dw_chunks) if self.dw_chunks > 1 else x @ kernel
+    return y + bias.astype(self.dtype)
 
 
 class MLP(nn.Module):
@@ -74,6 +120,7 @@ class MLP(nn.Module):
   layers: int = 3
   dtype: Dtype = jnp.float32
   align: int = 0
+  dw_chunks: int = 1   # with align > 1: PaddedDense.dw_chunks (plain nn.Dense layers ignore it)
 
   @nn.compact
   def __call__(self, x):
@@ -86,7 +133,8 @@ class MLP(nn.Module):
     pad_in = conv.round_up(widths[0], self.align) - widths[0]
     x = jnp.pad(x, [(0, 0)] * (x.ndim - 1) + [(0, pad_in)])
     for i in range(self.layers + 1):   # named as nn.Dense auto-names them: one param tree
-      x = PaddedDense(widths[i + 1], widths[i], self.align, self.dtype, name=f"Dense_{i}")(x)
+      x = PaddedDense(widths[i + 1], widths[i], self.align, self.dtype, self.dw_chunks,
+                      name=f"Dense_{i}")(x)
       x = nn.elu(x) if i < self.layers else x
     return x[..., :self.out].astype(jnp.float32)
 
@@ -206,14 +254,15 @@ class GaussianHead(nn.Module):
   fixed_std: float = 0.0
   dtype: Dtype = jnp.float32
   align: int = 0
+  dw_chunks: int = 1
 
   @nn.compact
   def __call__(self, x):
     if self.fixed_std > 0:
-      mean = MLP(self.size, self.units, self.layers, self.dtype, self.align)(x)
+      mean = MLP(self.size, self.units, self.layers, self.dtype, self.align, self.dw_chunks)(x)
       std = jnp.full(mean.shape, self.fixed_std, mean.dtype)
     else:
-      out = MLP(2 * self.size, self.units, self.layers, self.dtype, self.align)(x)
+      out = MLP(2 * self.size, self.units, self.layers, self.dtype, self.align, self.dw_chunks)(x)
       mean, std = jnp.split(out, 2, axis=-1)
       std = nn.softplus(std) + self.min_std
     mean = jnp.tanh(mean) if self.tanh_mean else mean
@@ -233,10 +282,12 @@ class Actor(nn.Module):
   mean_scale: float = 5.0
   dtype: Dtype = jnp.float32
   align: int = 0
+  dw_chunks: int = 1
 
   @nn.compact
   def __call__(self, feat):
-    out = MLP(2 * self.action_size, self.units, self.layers, self.dtype, self.align)(feat)
+    out = MLP(2 * self.action_size, self.units, self.layers, self.dtype, self.align,
+              self.dw_chunks)(feat)
     mean, std = jnp.split(out, 2, axis=-1)
     raw_init = jnp.log(jnp.expm1(self.init_std))
     mean = self.mean_scale * jnp.tanh(mean / self.mean_scale)

@@ -119,7 +119,7 @@ def reset_where(first, state: State, action, zero: State):
 
 
 def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = True,
-            unroll: int = 1, hoist_grads: bool = False):
+            unroll: int = 1, hoist_grads: bool = False, dw_chunks: int = 1):
   """Posterior and prior over a batch of sequences, one lax.scan over time.
 
   embeds [B, T, E], actions [B, T, A] (action[t] led to obs[t]), firsts bool [B, T].
@@ -127,7 +127,8 @@ def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = Tru
   carries only the recurrence (GRU and posterior); the embedding projection before it and the
   prior's statistics after it run batched over B x T. Returns (post, prior), dicts of [B, T, .]
   arrays (the prior without a sample: training needs only its mean and std). `hoist_grads`: the
-  scan's Dense weight gradients taken after the backward loop (scan_grads.py; same values).
+  scan's Dense weight gradients taken after the backward loop (scan_grads.py; same values),
+  each as networks.weight_grad(..., dw_chunks).
   """
   B, T = firsts.shape
   assert embeds.shape[:2] == (B, T) and actions.shape[:2] == (B, T), (
@@ -147,19 +148,22 @@ def observe(rssm: RSSM, params, embeds, actions, firsts, rng, sample: bool = Tru
   shape = (T, B, rssm.stoch)
   eps = jax.random.normal(rng, shape) if sample else jnp.zeros(shape)
   _, post = scan_grads.scan(step, params, zero, (proj, swap(actions), swap(firsts), eps),
-                            unroll=unroll, hoist=hoist_grads, name="observe")
+                            unroll=unroll, hoist=hoist_grads, name="observe",
+                            dw_chunks=dw_chunks)
   post = jax.tree.map(swap, post)
   mean, std = rssm.apply(params, post["deter"], method=RSSM.prior_stats)
   return post, {"deter": post["deter"], "mean": mean, "std": std}
 
 
 def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, action_size: int,
-            rng, unroll: int = 1, policy_params=None, hoist_grads: bool = False):
+            rng, unroll: int = 1, policy_params=None, hoist_grads: bool = False,
+            dw_chunks: int = 1):
   """Roll the prior forward `horizon` steps from `start` (dict of [N, .]) with actions from
   `policy(policy_params, feat, eps) -> (action, log_prob)` (eps [N, A] standard normal); one
   lax.scan (Dreamer's imagine_ahead), all noise drawn before it. `hoist_grads`: the gradients of
   the Dense layers among `policy_params` taken after the backward loop (scan_grads.py; same
-  values); the world model's `params` are constants here either way.
+  values; each as networks.weight_grad(..., dw_chunks)); the world model's `params` are
+  constants here either way.
 
   Returns (states, actions, log_probs): states [H + 1, N, .] including the start at index 0;
   actions[k] and log_probs[k] ([H, N, A] and [H, N]) were taken in states[k], leading to
@@ -178,6 +182,6 @@ def imagine(rssm: RSSM, params, start: State, policy: Callable, horizon: int, ac
          jax.random.normal(k_img, (horizon, n, rssm.stoch)))
   _, (states, actions, log_probs) = scan_grads.scan(step, policy_params, start, eps,
                                                     unroll=unroll, hoist=hoist_grads,
-                                                    name="imagine")
+                                                    name="imagine", dw_chunks=dw_chunks)
   states = jax.tree.map(lambda s0, s: jnp.concatenate([s0[None], s], 0), start, states)
   return states, actions, log_probs

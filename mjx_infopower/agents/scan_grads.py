@@ -66,9 +66,10 @@ def _dense_interceptor(params, on_dense):
 
 
 def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
-         hoist: bool = True, name: str | None = None):
+         hoist: bool = True, name: str | None = None, dw_chunks: int = 1):
   """lax.scan(lambda c, x: step(params, c, x), carry, xs, unroll=unroll); with `hoist`, the
-  gradients of the Dense layers whose params are leaves of `params` are taken after the loop.
+  gradients of the Dense layers whose params are leaves of `params` are taken after the loop,
+  each dW = networks.weight_grad(X, G, dw_chunks) (one GEMM, or row blocks' GEMMs summed).
   `name`: the backward pass's ops are named under it (jax.named_call): JAX traces a custom_vjp's
   backward outside the caller's named scopes, by which profile_agent.py attributes kernels."""
   if not hoist:
@@ -144,9 +145,8 @@ def scan(step: Callable, params: Any, carry: Any, xs: Any, *, unroll: int = 1,
       grads[i] = d
     for key, (_, k, b) in sites.items():
       x, gy = inputs[key], d_taps[key]
-      x2 = x.reshape(-1, x.shape[-1])
       g2 = gy.reshape(-1, gy.shape[-1])
-      dw = jnp.dot(x2.T, g2.astype(x2.dtype), preferred_element_type=jnp.float32)
+      dw = networks.weight_grad(x, gy, dw_chunks)
       dw = dw[:shapes[k][0], :shapes[k][1]]                # a PaddedDense's logical block
       grads[k] = dw if grads[k] is None else grads[k] + dw
       if b is not None:

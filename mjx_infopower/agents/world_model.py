@@ -56,7 +56,7 @@ def build(cfg: config_lib.AgentConfig, obs_shape, action_size: int) -> Nets:
   networks.encoder_output_size(obs_shape[:2], cfg.encoder_channels, cfg.encoder_kernel)
   dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
   mlp = dict(units=cfg.units, layers=cfg.layers, dtype=dt,
-             align=config_lib.resolve_dense_align(cfg.dense_align))
+             align=config_lib.resolve_dense_align(cfg.dense_align), dw_chunks=cfg.dw_chunks)
   return Nets(
       encoder=networks.Encoder(tuple(cfg.encoder_channels), cfg.encoder_kernel, dtype=dt,
                                conv_impl=config_lib.resolve_conv_impl(cfg.conv_impl),
@@ -123,7 +123,8 @@ def model_loss(nets: Nets, cfg: config_lib.AgentConfig, model_params, actor_para
     embed = nets.encoder.apply(model_params["encoder"], obs)                     # [B, T, E]
   with jax.named_scope("observe"):
     post, prior = rssm.observe(nets.rssm, model_params["rssm"], embed, action, first, k_obs,
-                               unroll=cfg.scan_unroll, hoist_grads=cfg.hoist_scan_grads)
+                               unroll=cfg.scan_unroll, hoist_grads=cfg.hoist_scan_grads,
+                               dw_chunks=cfg.dw_chunks)
   feat = rssm.feature(post)                                                      # [B, T, D]
   metrics = {}
 
