@@ -158,6 +158,9 @@ def main(argv=None):
   p.add_argument("--conv-in-align", default="auto", help="comma-separated AgentConfig.conv_in_align "
                  "values: the seedloop encoder's input channels padded to a multiple of it (0: off; "
                  "auto: the default's choice here, 8 on a GPU in bfloat16)")
+  p.add_argument("--dw-chunks", default="1", help="comma-separated AgentConfig.dw_chunks values "
+                 "(integers >= 1): each padded MLP layer's and hoisted scan's weight gradient as up "
+                 "to this many row blocks' batched GEMM, summed (1: one GEMM)")
   p.add_argument("--iters", type=int, default=20, help="timed calls")
   p.add_argument("--warmup", type=int, default=1)
   p.add_argument("--small", action="store_true", help="agents.DEBUG_OVERRIDES network sizes")
@@ -192,6 +195,12 @@ def main(argv=None):
     return values
   aligns = alignments("--align", args.align)
   conv_aligns = alignments("--conv-in-align", args.conv_in_align)
+  try:
+    chunks = [int(c) for c in args.dw_chunks.split(",")]
+    if any(c < 1 for c in chunks):
+      raise ValueError
+  except ValueError:
+    p.error(f"--dw-chunks takes comma-separated integers >= 1, got {args.dw_chunks!r}")
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)
@@ -212,14 +221,15 @@ def main(argv=None):
   meta["flops_per_seed_update"] = flops   # filled in as the rows come (the JSON is rewritten)
   grid = list(itertools.product(args.variants.split(","), args.conv_impl.split(","),
                                 args.dtypes.split(","), hoists, onces, trims, aligns,
-                                conv_aligns, configs))
+                                conv_aligns, chunks, configs))
   pool = concurrent.futures.ThreadPoolExecutor(args.compile_workers)
 
   def prepare(cell):
-    variant, impl, dtype, hoist, once, trim, align, calign, s = cell
+    variant, impl, dtype, hoist, once, trim, align, calign, chunk, s = cell
     return prepare_one(variant, dtype, s, args, dict(overrides, conv_impl=impl, hoist_scan_grads=hoist,
                                                      value_once=once, trim_last_reward=trim,
-                                                     dense_align=align, conv_in_align=calign), pool)
+                                                     dense_align=align, conv_in_align=calign,
+                                                     dw_chunks=chunk), pool)
 
   # groups of --compile-workers rows: traced one after another, compiled together, then timed
   # one by one once every compile of the group has ended (no compile runs during a timing)
@@ -232,23 +242,24 @@ def main(argv=None):
         yield cell, measure_one(q, args)
         q.clear()   # this row's state and batch freed before the next row runs
 
-  for (variant, impl, dtype, hoist, once, trim, align, calign, s), r in timed_rows():
+  for (variant, impl, dtype, hoist, once, trim, align, calign, chunk, s), r in timed_rows():
     align = agents_config.resolve_dense_align(align)                 # what it ran at here
     calign = agents_config.resolve_conv_in_align(calign, dtype)
     r["hoist_scan_grads"], r["value_once"], r["trim_last_reward"] = hoist, once, trim
-    r["dense_align"], r["conv_in_align"] = align, calign
+    r["dense_align"], r["conv_in_align"], r["dw_chunks"] = align, calign, chunk
     enc, dec = (agents_config.resolve_conv_impl(impl, part) for part in ("encoder", "decoder"))
     impl = enc if enc == dec or agents_config.load(variant).obs_bound != "ba" else f"{enc}/{dec}"
     r["conv_impl"] = impl   # the form(s) it resolved to here: encoder[/decoder]
     # :h = hoist_scan_grads, :v0 = value_once off, :t0 = trim_last_reward off, :aN = dense_align
-    # N, :cN = conv_in_align N (as resolved here)
+    # N, :cN = conv_in_align N (as resolved here), :kN = dw_chunks N > 1
     options = ((":h" if hoist else "") + ("" if once else ":v0") + ("" if trim else ":t0")
-               + (f":a{align}" if align else "") + (f":c{calign}" if calign else ""))
+               + (f":a{align}" if align else "") + (f":c{calign}" if calign else "")
+               + (f":k{chunk}" if chunk > 1 else ""))
     fkey = variant + options   # the count is the row's own options', whatever its conv form or dtype
     if not args.no_flops and fkey not in flops:
       flops[fkey] = update_flops(variant, args, dict(
           overrides, hoist_scan_grads=hoist, value_once=once, trim_last_reward=trim,
-          dense_align=align, conv_in_align=calign))
+          dense_align=align, conv_in_align=calign, dw_chunks=chunk))
     r["flops_per_seed_update"] = flops.get(fkey, float("nan"))
     r["tflops_per_s"] = r["flops_per_seed_update"] * r["seed_updates_per_s"] / 1e12
     rows.append(r)

@@ -11,7 +11,7 @@
 # 8-seed update; 17 = issue 2's cheetah and walker rows after 7 (7 and 17 done, in 19); 18 = 13 and 14 with 62 envs x 8
 # ticks per seed; 19 = every row of issue 2's table still owed, 7 and 17 merged, resumable; 20 =
 # trim_last_reward off and on at 1 and 8 seeds; 21 = the 8-seed bf16 update's parts and trace as it is
-# now) with
+# now; 22 = AgentConfig.dw_chunks, the GEMMs alone then the update) with
 # carry [".whl", ".gpu_extra"] (size: scripts/carry_size.sh; .whl from ../shared/device/wheels.sh, .gpu_extra from
 # scripts/make_gpu_extra.sh; quadruped needs the latter). Results land in $OUT (JSON per script,
 # rows written as they are measured, and the console in $OUT/pending.log), so a call cut by its
@@ -340,6 +340,28 @@ case "${1:-1}" in
   A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --unroll 15 --hoist 1 --trim 0,1 --no-flops --compile-workers 2"
   timeout 200 $A --seeds 8 --no-single --iters 20 --out "$OUT/agent_trim_s8.json"
   timeout 150 $A --seeds 0 --iters 50 --out "$OUT/agent_trim_single.json"
+  ;;
+22)
+  # AgentConfig.dw_chunks (fifty-second session, off by default): each weight gradient X^T G of
+  # the padded MLP layers and the hoisted scans as row blocks' batched GEMM, summed (split-K by
+  # hand). Why: bench_matmul on an H200 (thirty-seventh session), 300,000 rows, bf16, width 320:
+  # x @ w 486 TFLOP/s but x.T @ g 162: the 320 x 320 output is ~9 tiles for a 300k-long
+  # reduction. The 8-seed update's heads, actor and value (16 such dWs a seed, ~123 GFLOP a seed,
+  # ~1 TFLOP at 8 seeds) would take ~6 ms at 162 TFLOP/s. First the GEMMs alone (one GEMM of
+  # 300k rows, and 8 seeds x 37,500 vmapped as the update has them), then the 8-seed and
+  # one-seed update. XLA splits K by itself: the H100 target compiled here without autotuning
+  # (scripts/hlo_offline.py's on_h100) turns the one 8 x 37,500-row dW into an f32[8,2,320,320]
+  # GEMM plus a reduce; dw_chunks 16 gives f32[120,320,320] (15 blocks a seed), not split
+  # again. On the card the autotuner picks its split; this measures whether ours beats it.
+  # Predictions (H200): dw at 8 seeds x 37,500, one GEMM 150-250 TFLOP/s, best
+  # of 4-32 blocks >= 350; if so the 8-seed update 43.3 -> 40-42 ms at the best block count, one
+  # seed 8.3 -> 7.9-8.3 (its dWs have 9 tiles each: the split helps more per GEMM, but ~0.8 ms
+  # of them in all). ~250 s.
+  timeout 80 python3 scripts/bench_matmul.py --widths 320 --dtypes bfloat16 --seeds 1,8 \
+    --dw-chunks 4,8,16,32 --out "$OUT/matmul_dw_chunks.json"
+  A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --unroll 15 --hoist 1 --no-flops --compile-workers 3"
+  timeout 200 $A --seeds 8 --no-single --dw-chunks 1,8,16 --iters 20 --out "$OUT/agent_dw_chunks_s8.json"
+  timeout 150 $A --seeds 0 --dw-chunks 1,8,16 --iters 50 --out "$OUT/agent_dw_chunks_single.json"
   ;;
 21)
   # Where the 8-seed bf16 update's 43.3 ms go now (H200, fifty-second session: unroll 15, hoist,
