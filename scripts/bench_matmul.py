@@ -10,7 +10,7 @@ imagined steps x 2,500 starts by default, and prints TFLOP/s per GEMM.
 `--seeds S` splits the M rows over S seeds as the vmapped update has them (batched GEMMs of M / S
 rows each). `--dw-chunks P,...` adds the weight gradient as the agent's `networks.weight_grad`
 computes it with AgentConfig.dw_chunks = P (the rows cut into P blocks, one batched GEMM, then a
-sum: split-K written out), one row per P.
+sum: split-K written out; f32 out, where `dw x.T@g` is bf16 out in bf16), one row per P.
 
   python scripts/bench_matmul.py --widths 256,300,304,320 --dtypes bfloat16,float32 --out mm.json
   python scripts/bench_matmul.py --widths 320 --dtypes bfloat16 --seeds 1,8 --dw-chunks 4,16,64
@@ -54,8 +54,9 @@ def main(argv=None):
   p.add_argument("--dtypes", default="bfloat16,float32")
   p.add_argument("--seeds", default="1", help="comma separated: the rows split over this many "
                  "seeds, vmapped (1 = one GEMM of --rows rows)")
-  p.add_argument("--dw-chunks", default="", help="comma separated P > 1: also time "
-                 "networks.weight_grad(x, g, P), the weight gradient split into P row blocks")
+  p.add_argument("--dw-chunks", default="", help="comma separated P >= 1: also time "
+                 "networks.weight_grad(x, g, P), the weight gradient (f32 out) split into P row "
+                 "blocks (1: one GEMM with an f32 output, the hoisted scans' form)")
   p.add_argument("--iters", type=int, default=20)
   p.add_argument("--out", default="matmul.json")
   outputs.add_overwrite_flag(p)
@@ -63,9 +64,9 @@ def main(argv=None):
   outputs.check_new(p, args, args.out)
   seeds = [int(v) for v in args.seeds.split(",")]
   chunks = [int(v) for v in args.dw_chunks.split(",") if v]
-  bad = [s for s in seeds if s < 1 or args.rows % s] + [c for c in chunks if c < 2]
+  bad = [s for s in seeds if s < 1 or args.rows % s] + [c for c in chunks if c < 1]
   if bad:
-    p.error(f"--seeds must divide --rows {args.rows} and --dw-chunks be >= 2; got {bad}")
+    p.error(f"--seeds must divide --rows {args.rows} and --dw-chunks be >= 1; got {bad}")
   gemms = dict(GEMMS)
   for c in chunks:
     gemms[f"dw /{c}"] = lambda x, g, w, c=c: networks.weight_grad(x, g, c)

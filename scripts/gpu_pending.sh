@@ -358,7 +358,7 @@ case "${1:-1}" in
   # seed 8.3 -> 7.9-8.3 (its dWs have 9 tiles each: the split helps more per GEMM, but ~0.8 ms
   # of them in all). ~250 s.
   timeout 80 python3 scripts/bench_matmul.py --widths 320 --dtypes bfloat16 --seeds 1,8 \
-    --dw-chunks 4,8,16,32 --out "$OUT/matmul_dw_chunks.json"
+    --dw-chunks 1,4,8,16,32 --out "$OUT/matmul_dw_chunks.json"
   A="python3 scripts/bench_agent.py --variants infopower-nwj --dtypes bfloat16 --unroll 15 --hoist 1 --no-flops --compile-workers 3"
   timeout 200 $A --seeds 8 --no-single --dw-chunks 1,8,16 --iters 20 --out "$OUT/agent_dw_chunks_s8.json"
   timeout 150 $A --seeds 0 --dw-chunks 1,8,16 --iters 50 --out "$OUT/agent_dw_chunks_single.json"
