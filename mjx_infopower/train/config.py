@@ -38,6 +38,12 @@ _DEFAULTS_CHANGED: dict[int, dict[str, Any]] = {
 AGENT_DEFAULTS: dict[int, dict[str, Any]] = {
     rev: {k: v for later, old in _DEFAULTS_CHANGED.items() if later > rev for k, v in old.items()}
     for rev in range(1, max(_DEFAULTS_CHANGED) + 1)}
+# "4 = now; 3 = before trim_last_reward became the default; ..." for --agent-defaults' help
+_REVISIONS_HELP = "; ".join(
+    [f"{max(AGENT_DEFAULTS)} = now"]
+    + [f"{rev - 1} = before {', '.join(_DEFAULTS_CHANGED[rev])} became the default"
+       for rev in sorted(_DEFAULTS_CHANGED, reverse=True)])
+
 
 def _f(default, help_text, **kw):
   """A dataclass field carrying its CLI help text (the CLI is generated from these)."""
@@ -62,10 +68,10 @@ class TrainConfig:
   image_size: int = _f(64, "observation height = width in pixels")
   action_repeat: int = _f(2, "physics-control steps per agent step")
   agent: dict = _f({}, "agent overrides KEY=VALUE (value parsed as JSON when it parses), repeatable")
-  agent_defaults: int = _f(max(AGENT_DEFAULTS), "revision of the agent variants' defaults the agent is resolved with: "
-                           "4 = now; 3 = before trim_last_reward became the default; 2 = before "
-                           "value_once did too; 1 = before empowerment_center did too (a "
-                           "config.json without this field is 1, so older runs resume as they ran)")
+  agent_defaults: int = _f(max(AGENT_DEFAULTS), "revision of the agent variants' defaults the agent "
+                           f"is resolved with: {_REVISIONS_HELP} (a revision runs without every change "
+                           "made after it; a config.json without this field is 1, so "
+                           "older runs resume as they ran)")
 
   # Seeds and per-seed hyperparameters.
   seeds: int = _f(1, "number of seeds, vmapped in one program (and sharded over devices)")
