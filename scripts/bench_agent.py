@@ -185,22 +185,19 @@ def main(argv=None):
   hoists = switches("--hoist", args.hoist)
   onces = switches("--value-once", args.value_once)
   trims = switches("--trim", args.trim)
-  def alignments(flag, text):   # "auto" -> AgentConfig's AUTO, else integers >= 0
+  def integers(flag, text, low, auto=False):   # "1,4" -> [1, 4]; with auto, "auto" -> AUTO
     try:
-      values = [agents_config.AUTO if a.strip() == "auto" else int(a) for a in text.split(",")]
-      if any(a < 0 and a != agents_config.AUTO for a in values):
+      values = [agents_config.AUTO if auto and a.strip() == "auto" else int(a)
+                for a in text.split(",")]
+      if any(a < low and not (auto and a == agents_config.AUTO) for a in values):
         raise ValueError
     except ValueError:
-      p.error(f"{flag} takes comma-separated integers >= 0 or 'auto', got {text!r}")
+      p.error(f"{flag} takes comma-separated integers >= {low}" + (" or 'auto'" if auto else "")
+              + f", got {text!r}")
     return values
-  aligns = alignments("--align", args.align)
-  conv_aligns = alignments("--conv-in-align", args.conv_in_align)
-  try:
-    chunks = [int(c) for c in args.dw_chunks.split(",")]
-    if any(c < 1 for c in chunks):
-      raise ValueError
-  except ValueError:
-    p.error(f"--dw-chunks takes comma-separated integers >= 1, got {args.dw_chunks!r}")
+  aligns = integers("--align", args.align, 0, auto=True)
+  conv_aligns = integers("--conv-in-align", args.conv_in_align, 0, auto=True)
+  chunks = integers("--dw-chunks", args.dw_chunks, 1)
 
   overrides = dict(agents.DEBUG_OVERRIDES) if args.small else {}
   overrides.pop("horizon", None)
