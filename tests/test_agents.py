@@ -270,15 +270,8 @@ def test_padded_mlps_equal_the_unpadded_ones():
 
 def _batched_dots(jaxpr):
   """dot_general equations with batch dimensions, recursively (weight_grad's row blocks)."""
-  n = 0
-  for eqn in jaxpr.eqns:
-    if eqn.primitive.name == "dot_general" and eqn.params["dimension_numbers"][1][0]:
-      n += 1
-    for p in eqn.params.values():
-      for sub in (p if isinstance(p, (list, tuple)) else [p]):
-        if isinstance(sub, (jax.extend.core.ClosedJaxpr, jax.extend.core.Jaxpr)):
-          n += _batched_dots(getattr(sub, "jaxpr", sub))
-  return n
+  from tests.test_scan_grads import count_dots
+  return count_dots(jaxpr, lambda eqn, inside: bool(eqn.params["dimension_numbers"][1][0]))
 
 
 def test_weight_grad_row_blocks_equal_one_gemm():

@@ -36,19 +36,25 @@ def _loss(cell, first):
   return loss
 
 
-def _dots_in_scans(jaxpr, inside=False):
-  """dot_general equations inside scan bodies, recursively."""
+def count_dots(jaxpr, keep, inside=False):
+  """dot_general equations `eqn` for which keep(eqn, inside) holds, recursively through every
+  sub-jaxpr; `inside`: the equation is in a scan body."""
   n = 0
   for eqn in jaxpr.eqns:
-    if eqn.primitive.name == "dot_general" and inside:
+    if eqn.primitive.name == "dot_general" and keep(eqn, inside):
       n += 1
     for p in eqn.params.values():
       for sub in (p if isinstance(p, (list, tuple)) else [p]):
         if isinstance(sub, jax.extend.core.ClosedJaxpr):
-          n += _dots_in_scans(sub.jaxpr, inside or eqn.primitive.name == "scan")
+          n += count_dots(sub.jaxpr, keep, inside or eqn.primitive.name == "scan")
         elif isinstance(sub, jax.extend.core.Jaxpr):
-          n += _dots_in_scans(sub, inside or eqn.primitive.name == "scan")
+          n += count_dots(sub, keep, inside or eqn.primitive.name == "scan")
   return n
+
+
+def _dots_in_scans(jaxpr):
+  """dot_general equations inside scan bodies, recursively."""
+  return count_dots(jaxpr, lambda eqn, inside: inside)
 
 
 def _inputs(dtype):
